@@ -1,0 +1,235 @@
+/* bokeh_math.h -- the per-pixel maths of the lens model, written once.
+ *
+ * Included verbatim by the OpenCL kernels (kernels/splat.cl) and by the C++
+ * library (src/lens, src/splat, src/trace).  It must stay valid OpenCL C 1.2
+ * and valid C++17: plain functions on floats and ints, no templates, no
+ * structs passed by value across the host/device boundary.  The lens is a
+ * flat float block (BK_L_* offsets below) so host and device agree on layout
+ * without alignment rules.
+ *
+ * Conventions (docs/lens-model.md):
+ *   - film / camera coordinates: x right, y UP, origin at the optical centre,
+ *     in pixels.  Image rows go down, so an image offset (dx, dy_img) is the
+ *     camera offset (dx, -dy_img).
+ *   - a far sprite (behind focus, signed radius > 0) is the aperture as seen
+ *     from the front in camera coordinates; a near sprite (radius < 0) is its
+ *     point mirror.
+ *   - rho = |u| / r_edge(theta), u the unit-aperture lens point.
+ */
+#ifndef BOKEH_MATH_H
+#define BOKEH_MATH_H
+
+#ifdef __OPENCL_VERSION__
+#define BK_FN inline
+#define BK_CONST __constant
+#define BK_GLOBAL __global
+#define bk_sqrt sqrt
+#define bk_exp exp
+#define bk_pow pow
+#define bk_fabs fabs
+#define bk_floor floor
+#define bk_cos cos
+#define bk_sin sin
+#define bk_fmin fmin
+#define bk_fmax fmax
+#else
+#include <cmath>
+#define BK_FN static inline
+#define BK_CONST
+#define BK_GLOBAL
+#define bk_sqrt std::sqrt
+#define bk_exp std::exp
+#define bk_pow std::pow
+#define bk_fabs std::fabs
+#define bk_floor std::floor
+#define bk_cos std::cos
+#define bk_sin std::sin
+#define bk_fmin std::fmin
+#define bk_fmax std::fmax
+#endif
+
+#define BK_PI 3.14159265358979323846f
+
+/* ---- profile families (model.md section 2) ---- */
+#define BK_PROFILE_FLAT 0
+#define BK_PROFILE_GAUSSIAN 1   /* a = sigma (in rho units)                 */
+#define BK_PROFILE_RAMP_UP 2    /* a = strength t: p = 1 - t + t*rho        */
+#define BK_PROFILE_RAMP_DOWN 3  /* a = strength t: p = 1 - t*rho            */
+#define BK_PROFILE_DONUT 4      /* a = inner radius, b = edge softness       */
+#define BK_PROFILE_RIM 5        /* a = rim strength, b = rim width           */
+#define BK_PROFILE_TABLE 6      /* n knots, equally spaced on [0, 1]        */
+#define BK_TABLE_MAX 64
+
+/* ---- one profile record inside the lens block ---- */
+#define BK_P_FAMILY 0
+#define BK_P_A 1
+#define BK_P_B 2
+#define BK_P_NTAB 3
+#define BK_P_NORM 4  /* 1 / (M1 * Theta): density scale for unit radius, s = 1 */
+#define BK_P_TAB 8
+#define BK_P_SIZE (BK_P_TAB + BK_TABLE_MAX)
+
+/* ---- the lens block ---- */
+#define BK_MAX_BLADES 16
+#define BK_L_BLADES 0      /* 0 = circle                                   */
+#define BK_L_CURV 1        /* 0 = straight blades, 1 = circle              */
+#define BK_L_COSPIN 2      /* cos(pi / n)                                  */
+#define BK_L_CATK 3        /* cat's eye k                                  */
+#define BK_L_CATG 4        /* cat's eye gamma                              */
+#define BK_L_HALFDIAG 5    /* h: half the image diagonal, pixels           */
+#define BK_L_CX 6          /* optical centre x in image pixel coordinates  */
+#define BK_L_CY 7          /* optical centre y in image pixel coordinates  */
+#define BK_L_NORMALS 8     /* 2 * BK_MAX_BLADES blade normals (camera)     */
+#define BK_L_FAR (BK_L_NORMALS + 2 * BK_MAX_BLADES)
+#define BK_L_NEAR (BK_L_FAR + BK_P_SIZE)
+#define BK_L_SIZE (BK_L_NEAR + BK_P_SIZE)
+
+/* Signed CoC diameter on the sensor in mm (model.md section 1).
+ * f focal length, A aperture diameter, S focus distance, z depth, all mm.
+ * z = +inf gives the finite limit A f / (S - f). */
+BK_FN float bk_coc_mm(float f, float A, float S, float z) {
+  if (z > 3.0e38f) return A * f / (S - f);
+  return A * f * (z - S) / (z * (S - f));
+}
+
+/* Radial profile p(rho), unnormalised, rho >= 0 (0 outside [0, 1]). */
+BK_FN float bk_profile_eval(BK_CONST const float* P, float rho) {
+  if (rho > 1.0f) return 0.0f;
+  int fam = (int)P[BK_P_FAMILY];
+  float a = P[BK_P_A], b = P[BK_P_B];
+  if (fam == BK_PROFILE_FLAT) return 1.0f;
+  if (fam == BK_PROFILE_GAUSSIAN) return bk_exp(-0.5f * rho * rho / (a * a));
+  if (fam == BK_PROFILE_RAMP_UP) return 1.0f - a + a * rho;
+  if (fam == BK_PROFILE_RAMP_DOWN) return 1.0f - a * rho;
+  if (fam == BK_PROFILE_DONUT) {
+    /* zero inside a, one outside a + b, linear in between */
+    if (b <= 0.0f) return rho >= a ? 1.0f : 0.0f;
+    float t = (rho - a) / b;
+    return t <= 0.0f ? 0.0f : (t >= 1.0f ? 1.0f : t);
+  }
+  if (fam == BK_PROFILE_RIM) {
+    /* flat base with a linear rise of height a over the outer width b */
+    float t = (rho - (1.0f - b)) / b;
+    return 1.0f + a * (t <= 0.0f ? 0.0f : t);
+  }
+  /* tabulated, piecewise linear */
+  {
+    int n = (int)P[BK_P_NTAB];
+    float x = rho * (float)(n - 1);
+    int i = (int)bk_floor(x);
+    if (i >= n - 1) return P[BK_P_TAB + n - 1];
+    float t = x - (float)i;
+    return P[BK_P_TAB + i] * (1.0f - t) + P[BK_P_TAB + i + 1] * t;
+  }
+}
+
+/* Squeeze factor s(q) = 1 - k q^gamma (model.md section 4). */
+BK_FN float bk_squeeze(BK_CONST const float* L, float q) {
+  float k = L[BK_L_CATK];
+  if (k <= 0.0f || q <= 0.0f) return 1.0f;
+  return 1.0f - k * bk_pow(q, L[BK_L_CATG]);
+}
+
+/* Aperture-relative radius rho of a unit-aperture lens point (ux, uy),
+ * camera coordinates: |u| / r_edge(theta).  r_edge blends the n-gon whose
+ * vertices lie on the unit circle toward that circle by the curvature. */
+BK_FN float bk_aperture_rho(BK_CONST const float* L, float ux, float uy) {
+  float r = bk_sqrt(ux * ux + uy * uy);
+  int n = (int)L[BK_L_BLADES];
+  if (n < 3 || r == 0.0f) return r;
+  float m = -1.0e30f;
+  for (int k = 0; k < n; ++k) {
+    float d = ux * L[BK_L_NORMALS + 2 * k] + uy * L[BK_L_NORMALS + 2 * k + 1];
+    m = d > m ? d : m;
+  }
+  /* polygon edge along this ray: r_poly = r * cos(pi/n) / m */
+  float c = L[BK_L_CURV];
+  float r_edge_over_r = (1.0f - c) * L[BK_L_COSPIN] / m + c / r;
+  return 1.0f / r_edge_over_r;
+}
+
+/* Radial unit vector and squeeze for a particle at image pixel (px, py)
+ * (pixel centre = integer + 0.5).  Writes camera-coordinate direction. */
+BK_FN float bk_film_squeeze(BK_CONST const float* L, float px, float py,
+                            float* ex, float* ey) {
+  float x = px - L[BK_L_CX];
+  float y = -(py - L[BK_L_CY]);
+  float r = bk_sqrt(x * x + y * y);
+  if (r == 0.0f) {
+    *ex = 1.0f;
+    *ey = 0.0f;
+    return 1.0f;
+  }
+  *ex = x / r;
+  *ey = y / r;
+  return bk_squeeze(L, r / L[BK_L_HALFDIAG]);
+}
+
+/* Map a camera-coordinate sprite offset (dx, dy) in pixels to the unit
+ * aperture: undo the squeeze along (ex, ey), divide by the signed radius
+ * (negative radius = near = point mirror). */
+BK_FN void bk_offset_to_lens(float dx, float dy, float R, float s, float ex,
+                             float ey, float* ux, float* uy) {
+  float dr = dx * ex + dy * ey;
+  float k = (1.0f / s - 1.0f) * dr;
+  *ux = (dx + k * ex) / R;
+  *uy = (dy + k * ey) / R;
+}
+
+/* Continuous sprite density at a camera offset (dx, dy) pixels, for a sprite
+ * of signed radius R (pixels, |R| > 0) and squeeze s along (ex, ey).
+ * Integrates to 1 over the plane. */
+BK_FN float bk_sprite_density(BK_CONST const float* L, float dx, float dy,
+                              float R, float s, float ex, float ey) {
+  float ux, uy;
+  bk_offset_to_lens(dx, dy, R, s, ex, ey, &ux, &uy);
+  float rho = bk_aperture_rho(L, ux, uy);
+  BK_CONST const float* P = L + (R > 0.0f ? BK_L_FAR : BK_L_NEAR);
+  return bk_profile_eval(P, rho) * P[BK_P_NORM] / (R * R * s);
+}
+
+/* Sub-samples per axis used for small sprites: below this radius a pixel's
+ * weight is the mean over a grid inside it, so tiny sprites vary smoothly. */
+#define BK_SS_RADIUS 3.0f
+#define BK_SS_N 4
+
+/* Unnormalised weight of the pixel at camera offset (dx, dy) from the sprite
+ * centre: the profile at the pixel centre times an antialiased edge coverage
+ * (a box filter across the aperture outline, measured along the ray from the
+ * centre).  The renderer divides by the sum of these weights over the
+ * footprint, so every sprite carries exactly its pixel's energy. */
+BK_FN float bk_pixel_weight1(BK_CONST const float* L, BK_CONST const float* P,
+                             float dx, float dy, float R, float s, float ex,
+                             float ey, float pix) {
+  float d = bk_sqrt(dx * dx + dy * dy);
+  if (d == 0.0f) return bk_profile_eval(P, 0.0f);
+  float ux, uy;
+  bk_offset_to_lens(dx, dy, R, s, ex, ey, &ux, &uy);
+  float rho = bk_aperture_rho(L, ux, uy);
+  /* signed distance (pixels) from this point to the outline along the ray */
+  float e = d * (1.0f - rho) / rho / pix;
+  float cov = e + 0.5f;
+  cov = cov < 0.0f ? 0.0f : (cov > 1.0f ? 1.0f : cov);
+  if (cov == 0.0f) return 0.0f;
+  return bk_profile_eval(P, rho < 1.0f ? rho : 1.0f) * cov;
+}
+
+BK_FN float bk_pixel_weight(BK_CONST const float* L, float dx, float dy,
+                            float R, float s, float ex, float ey) {
+  BK_CONST const float* P = L + (R > 0.0f ? BK_L_FAR : BK_L_NEAR);
+  float aR = bk_fabs(R);
+  if (aR >= BK_SS_RADIUS) return bk_pixel_weight1(L, P, dx, dy, R, s, ex, ey, 1.0f);
+  if (aR < 1.0e-4f) return (dx == 0.0f && dy == 0.0f) ? 1.0f : 0.0f;
+  float acc = 0.0f;
+  const float h = 1.0f / (float)BK_SS_N;
+  for (int j = 0; j < BK_SS_N; ++j)
+    for (int i = 0; i < BK_SS_N; ++i)
+      acc += bk_pixel_weight1(L, P, dx + ((float)i + 0.5f) * h - 0.5f,
+                              dy + ((float)j + 0.5f) * h - 0.5f, R, s, ex, ey, h);
+  return acc * (h * h);
+}
+
+/* Half-size in pixels of a sprite's square footprint. */
+BK_FN int bk_footprint(float R) { return (int)(bk_fabs(R) + 1.5f); }
+
+#endif /* BOKEH_MATH_H */

@@ -1,0 +1,7 @@
+#pragma once
+namespace bokeh {
+// Each returns the process exit status; errors are thrown as bokeh::Error
+// (exit 1) or bokeh::UsageError (exit 2) and printed by main.
+int cmd_render(int argc, char** argv);
+int cmd_trace(int argc, char** argv);
+}  // namespace bokeh

@@ -1,0 +1,2 @@
+#pragma once
+#define BOKEH_VERSION "0.1.0"

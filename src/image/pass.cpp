@@ -1,0 +1,430 @@
+#include "image/pass.h"
+
+#include <unistd.h>
+
+#include <OpenImageIO/imageio.h>
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <sstream>
+
+#include "core/error.h"
+
+namespace bokeh {
+namespace OIIOn = OIIO;
+
+DepthMode parse_depth_mode(const std::string& s) {
+  if (s == "z") return DepthMode::Z;
+  if (s == "distance") return DepthMode::Distance;
+  if (s == "inverse") return DepthMode::Inverse;
+  throw Error("--depth-mode = \"" + s + "\": must be z, distance or inverse");
+}
+const char* depth_mode_name(DepthMode m) {
+  return m == DepthMode::Z ? "z" : m == DepthMode::Distance ? "distance" : "inverse";
+}
+
+RenderPass::RenderPass(RenderPass&& o) noexcept { *this = std::move(o); }
+RenderPass& RenderPass::operator=(RenderPass&& o) noexcept {
+  if (this == &o) return *this;
+  delete static_cast<OIIO::ParamValueList*>(metadata);
+  path = std::move(o.path);
+  width = o.width; height = o.height; x0 = o.x0; y0 = o.y0;
+  full_width = o.full_width; full_height = o.full_height; full_x = o.full_x; full_y = o.full_y;
+  rgba = std::move(o.rgba);
+  has_alpha = o.has_alpha;
+  for (int i = 0; i < 4; ++i) color_names[i] = std::move(o.color_names[i]);
+  depth = std::move(o.depth);
+  depth_name = std::move(o.depth_name);
+  depth_source = std::move(o.depth_source);
+  extra = std::move(o.extra);
+  attributes = std::move(o.attributes);
+  metadata = o.metadata;
+  o.metadata = nullptr;
+  return *this;
+}
+RenderPass::~RenderPass() { delete static_cast<OIIO::ParamValueList*>(metadata); }
+
+bool file_exists(const std::string& path) { return access(path.c_str(), F_OK) == 0; }
+
+namespace {
+
+struct ChanRef {
+  int part;
+  int index;  // channel index within the part
+  std::string name;
+  bool half;
+};
+
+struct FileIndex {
+  std::vector<OIIO::ImageSpec> parts;
+  std::vector<ChanRef> chans;
+};
+
+std::unique_ptr<OIIO::ImageInput> open_input(const std::string& path) {
+  if (!file_exists(path)) throw Error(path + ": file not found");
+  auto in = OIIO::ImageInput::open(path);
+  if (!in) {
+    std::string e = OIIO::geterror();
+    throw Error(path + ": cannot read image" + (e.empty() ? "" : ": " + e));
+  }
+  return in;
+}
+
+FileIndex index_file(OIIO::ImageInput& in) {
+  FileIndex fi;
+  for (int s = 0; in.seek_subimage(s, 0); ++s) {
+    const OIIO::ImageSpec& sp = in.spec();
+    fi.parts.push_back(sp);
+    for (int c = 0; c < sp.nchannels; ++c)
+      fi.chans.push_back({s, c, sp.channelnames[c], sp.channelformat(c) == OIIO::TypeDesc::HALF});
+  }
+  return fi;
+}
+
+std::string channel_list(const FileIndex& fi) {
+  std::string s;
+  for (auto& c : fi.chans) s += (s.empty() ? "" : ", ") + c.name;
+  return s.empty() ? "(none)" : s;
+}
+
+const ChanRef* find(const FileIndex& fi, const std::string& name) {
+  for (auto& c : fi.chans)
+    if (c.name == name) return &c;
+  return nullptr;
+}
+
+bool ends_with(const std::string& s, const std::string& suf) {
+  return s.size() >= suf.size() && s.compare(s.size() - suf.size(), suf.size(), suf) == 0;
+}
+std::string lower(std::string s) {
+  for (auto& ch : s) ch = (char)std::tolower((unsigned char)ch);
+  return s;
+}
+
+// Colour layer prefix ("" for bare R,G,B). Preference: explicit, bare RGB,
+// a layer named like the beauty (Combined, beauty, rgba), then the first layer
+// with all of R, G, B.
+std::string find_color_prefix(const FileIndex& fi, const std::string& explicit_layer,
+                              const std::string& path) {
+  auto has_rgb = [&](const std::string& pre) {
+    return find(fi, pre + "R") && find(fi, pre + "G") && find(fi, pre + "B");
+  };
+  if (!explicit_layer.empty()) {
+    std::string pre = explicit_layer + ".";
+    if (!has_rgb(pre))
+      throw Error(path + ": --layer " + explicit_layer + ": no channels " + pre + "{R,G,B} (found: " +
+                  channel_list(fi) + ")");
+    return pre;
+  }
+  if (has_rgb("")) return "";
+  std::vector<std::string> cands;
+  for (auto& c : fi.chans)
+    if (ends_with(c.name, ".R")) {
+      std::string pre = c.name.substr(0, c.name.size() - 1);
+      if (has_rgb(pre) && std::find(cands.begin(), cands.end(), pre) == cands.end()) cands.push_back(pre);
+    }
+  if (cands.empty())
+    throw Error(path + ": no colour channels (R, G, B or <layer>.R/G/B) (found: " + channel_list(fi) + ")");
+  for (const char* pref : {"combined.", "beauty.", "rgba."})
+    for (auto& c : cands)
+      if (ends_with(lower(c), pref)) return c;
+  if (cands.size() > 1) log_warn(path + ": several colour layers; using \"" + cands[0] + "\" (choose with --layer)");
+  return cands[0];
+}
+
+const ChanRef* find_depth(const FileIndex& fi, const std::string& explicit_name, const std::string& color_prefix,
+                          const std::string& path) {
+  if (!explicit_name.empty()) {
+    const ChanRef* c = find(fi, explicit_name);
+    if (!c)
+      throw Error(path + ": --depth-channel " + explicit_name + ": no such channel (found: " + channel_list(fi) +
+                  ")");
+    return c;
+  }
+  for (const char* n : {"Z", "depth.Z", "Depth.Z", "depth", "Depth", "Z.Z", "depth.V"})
+    if (auto c = find(fi, n)) return c;
+  // <layer>.Depth.Z: prefer the colour layer's view layer (Blender: "ViewLayer.")
+  std::string view = color_prefix;
+  size_t dot = view.find('.');
+  view = dot == std::string::npos ? "" : view.substr(0, dot + 1);
+  if (!view.empty())
+    if (auto c = find(fi, view + "Depth.Z")) return c;
+  for (auto& c : fi.chans)
+    if (ends_with(c.name, ".Depth.Z") || ends_with(c.name, ".depth.Z")) return &c;
+  for (auto& c : fi.chans)
+    if (ends_with(c.name, ".Z")) return &c;
+  return nullptr;
+}
+
+std::vector<float> read_part(OIIO::ImageInput& in, const FileIndex& fi, int part, const std::string& path) {
+  const OIIO::ImageSpec& sp = fi.parts[part];
+  std::vector<float> buf((size_t)sp.width * sp.height * sp.nchannels);
+  if (!in.read_image(part, 0, 0, sp.nchannels, OIIO::TypeDesc::FLOAT, buf.data()))
+    throw Error(path + ": part " + std::to_string(part) + ": read failed: " + in.geterror());
+  return buf;
+}
+
+void check_same_window(const OIIO::ImageSpec& a, const OIIO::ImageSpec& b, const std::string& what,
+                       const std::string& path) {
+  if (a.width != b.width || a.height != b.height || a.x != b.x || a.y != b.y) {
+    std::ostringstream o;
+    o << path << ": " << what << ": colour is " << a.width << "x" << a.height << "+" << a.x << "+" << a.y
+      << " but depth is " << b.width << "x" << b.height << "+" << b.x << "+" << b.y
+      << ": colour and depth must have the same data window";
+    throw Error(o.str());
+  }
+}
+
+}  // namespace
+
+std::string describe_channels(const std::string& path) {
+  auto in = open_input(path);
+  FileIndex fi = index_file(*in);
+  std::ostringstream o;
+  for (size_t p = 0; p < fi.parts.size(); ++p) {
+    const auto& sp = fi.parts[p];
+    o << "part " << p << " (" << sp.get_string_attribute("name", "unnamed") << ", " << sp.width << "x"
+      << sp.height << "):";
+    for (auto& c : fi.chans)
+      if (c.part == (int)p) o << " " << c.name;
+    o << "\n";
+  }
+  return o.str();
+}
+
+RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
+  auto in = open_input(path);
+  FileIndex fi = index_file(*in);
+  RenderPass rp;
+  rp.path = path;
+  std::string pre = find_color_prefix(fi, opt.layer, path);
+  const ChanRef* cr[4] = {find(fi, pre + "R"), find(fi, pre + "G"), find(fi, pre + "B"), find(fi, pre + "A")};
+  const OIIO::ImageSpec& csp = fi.parts[cr[0]->part];
+  for (int i = 1; i < 3; ++i)
+    if (cr[i]->part != cr[0]->part) check_same_window(csp, fi.parts[cr[i]->part], cr[i]->name, path);
+  if (cr[3] && cr[3]->part != cr[0]->part) check_same_window(csp, fi.parts[cr[3]->part], cr[3]->name, path);
+  rp.width = csp.width;
+  rp.height = csp.height;
+  rp.x0 = csp.x;
+  rp.y0 = csp.y;
+  rp.full_width = csp.full_width;
+  rp.full_height = csp.full_height;
+  rp.full_x = csp.full_x;
+  rp.full_y = csp.full_y;
+  if (rp.width <= 0 || rp.height <= 0) throw Error(path + ": empty image");
+  rp.has_alpha = cr[3] != nullptr;
+  for (int i = 0; i < 4; ++i) rp.color_names[i] = cr[i] ? cr[i]->name : "";
+  rp.metadata = new OIIO::ParamValueList(csp.extra_attribs);
+  for (const auto& pv : csp.extra_attribs)
+    if (pv.type() == OIIO::TypeDesc::STRING) rp.attributes[pv.name().string()] = pv.get_string();
+    else if (pv.type() == OIIO::TypeDesc::FLOAT || pv.type() == OIIO::TypeDesc::INT)
+      rp.attributes[pv.name().string()] = pv.get_string();
+
+  // depth: explicit file, or this file
+  const size_t npix = (size_t)rp.width * rp.height;
+  std::unique_ptr<OIIO::ImageInput> din;
+  FileIndex dfi;
+  const ChanRef* dref = nullptr;
+  if (!opt.depth_file.empty()) {
+    din = open_input(opt.depth_file);
+    dfi = index_file(*din);
+    dref = find_depth(dfi, opt.depth_channel, "", opt.depth_file);
+    if (!dref) {
+      if (dfi.chans.size() == 1) dref = &dfi.chans[0];  // a one-channel depth image
+      else
+        throw Error(opt.depth_file + ": no depth channel (tried Z, depth.Z, <layer>.Depth.Z; found: " +
+                    channel_list(dfi) + "); name one with --depth-channel");
+    }
+    check_same_window(csp, dfi.parts[dref->part], "depth file", opt.depth_file);
+    rp.depth_source = opt.depth_file;
+  } else {
+    dref = find_depth(fi, opt.depth_channel, pre, path);
+    if (!dref)
+      throw Error(path + ": no depth channel (tried Z, depth.Z, <layer>.Depth.Z; found: " + channel_list(fi) +
+                  "); name one with --depth-channel, or give --depth-file");
+    check_same_window(csp, fi.parts[dref->part], "depth channel " + dref->name, path);
+    rp.depth_source = path;
+  }
+  rp.depth_name = dref->name;
+
+  // read every part we need once
+  std::map<int, std::vector<float>> cache;
+  auto part_data = [&](int part) -> const std::vector<float>& {
+    auto it = cache.find(part);
+    if (it == cache.end()) it = cache.emplace(part, read_part(*in, fi, part, path)).first;
+    return it->second;
+  };
+  rp.rgba.assign(npix * 4, 1.f);
+  for (int c = 0; c < 4; ++c) {
+    if (!cr[c]) continue;
+    const auto& buf = part_data(cr[c]->part);
+    int nch = fi.parts[cr[c]->part].nchannels;
+    for (size_t i = 0; i < npix; ++i) rp.rgba[i * 4 + c] = buf[i * nch + cr[c]->index];
+  }
+  rp.depth.resize(npix);
+  {
+    const std::vector<float>* dbuf;
+    std::vector<float> own;
+    int nch;
+    if (din) {
+      own = read_part(*din, dfi, dref->part, opt.depth_file);
+      dbuf = &own;
+      nch = dfi.parts[dref->part].nchannels;
+    } else {
+      dbuf = &part_data(dref->part);
+      nch = fi.parts[dref->part].nchannels;
+    }
+    for (size_t i = 0; i < npix; ++i) rp.depth[i] = (*dbuf)[i * nch + dref->index];
+  }
+  if (opt.keep_extra) {
+    for (auto& c : fi.chans) {
+      bool used = (!din && &c == dref);
+      for (int k = 0; k < 4; ++k) used |= (cr[k] == &c);
+      if (used) continue;
+      const auto& sp = fi.parts[c.part];
+      if (sp.width != rp.width || sp.height != rp.height || sp.x != rp.x0 || sp.y != rp.y0) {
+        log_warn(path + ": channel " + c.name + " has another data window; not passed through");
+        continue;
+      }
+      const auto& buf = part_data(c.part);
+      Channel ch;
+      ch.name = c.name;
+      ch.half = c.half;
+      ch.data.resize(npix);
+      for (size_t i = 0; i < npix; ++i) ch.data[i] = buf[i * sp.nchannels + c.index];
+      rp.extra.push_back(std::move(ch));
+    }
+  }
+  return rp;
+}
+
+DepthStats convert_depth(std::vector<float>& depth, int width, int height, int x0, int y0, int full_width,
+                         int full_height, int full_x, int full_y, DepthMode mode, double fx_px) {
+  DepthStats st;
+  if (mode == DepthMode::Distance && !(fx_px > 0))
+    throw Error("--depth-mode distance: needs the focal length in pixels (give --focal-length and --sensor-width)");
+  const float inf = std::numeric_limits<float>::infinity();
+  double cx = full_x + 0.5 * full_width, cy = full_y + 0.5 * full_height;
+  st.zmin = std::numeric_limits<double>::infinity();
+  st.zmax = 0;
+  for (int j = 0; j < height; ++j)
+    for (int i = 0; i < width; ++i) {
+      float& v = depth[(size_t)j * width + i];
+      float z;
+      if (mode == DepthMode::Inverse) {
+        if (std::isnan(v) || v < 0.f) { z = inf; ++st.invalid; }
+        else z = v == 0.f ? inf : 1.f / v;
+      } else {
+        if (std::isnan(v) || v <= 0.f) { z = inf; ++st.invalid; }
+        else if (mode == DepthMode::Distance && std::isfinite(v)) {
+          double dx = (x0 + i + 0.5 - cx) / fx_px, dy = (y0 + j + 0.5 - cy) / fx_px;
+          z = (float)(v / std::sqrt(1.0 + dx * dx + dy * dy));
+        } else z = v;
+      }
+      if (std::isinf(z)) ++st.infinite;
+      else { st.zmin = std::min(st.zmin, (double)z); st.zmax = std::max(st.zmax, (double)z); }
+      v = z;
+    }
+  st.infinite -= st.invalid;
+  if (st.zmax == 0) st.zmin = 0;
+  return st;
+}
+
+namespace {
+
+std::string temp_path_for(const std::string& path) {
+  // same directory (so the rename is atomic), same extension (so OIIO picks the format)
+  size_t slash = path.find_last_of('/');
+  std::string dir = slash == std::string::npos ? "" : path.substr(0, slash + 1);
+  std::string base = slash == std::string::npos ? path : path.substr(slash + 1);
+  size_t dot = base.find_last_of('.');
+  std::string ext = dot == std::string::npos ? "" : base.substr(dot);
+  return dir + "." + base + ".tmp" + std::to_string(getpid()) + ext;
+}
+
+void commit(const std::string& tmp, const std::string& path) {
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    std::remove(tmp.c_str());
+    throw Error(path + ": cannot move the finished file into place");
+  }
+}
+
+}  // namespace
+
+void write_exr_atomic(const std::string& path, int width, int height, const std::vector<Channel>& channels,
+                      const WriteOptions& opt) {
+  const int nch = (int)channels.size();
+  OIIO::ImageSpec spec(width, height, nch, opt.half ? OIIO::TypeDesc::HALF : OIIO::TypeDesc::FLOAT);
+  spec.channelnames.clear();
+  for (auto& c : channels) spec.channelnames.push_back(c.name);
+  spec.alpha_channel = -1;
+  spec.z_channel = -1;
+  for (int i = 0; i < nch; ++i) {
+    if (channels[i].name == "A") spec.alpha_channel = i;
+    if (channels[i].name == "Z") spec.z_channel = i;
+  }
+  if (opt.source) {
+    const RenderPass& s = *opt.source;
+    spec.x = s.x0; spec.y = s.y0;
+    spec.full_x = s.full_x; spec.full_y = s.full_y;
+    spec.full_width = s.full_width; spec.full_height = s.full_height;
+    if (auto* md = static_cast<const OIIO::ParamValueList*>(s.metadata))
+      for (const auto& pv : *md) {
+        std::string n = pv.name().string();
+        if (n == "compression" || n == "name" || n == "type" || n == "version" || n == "view" ||
+            n.rfind("oiio:", 0) == 0 || n.rfind("openexr:", 0) == 0 || n.rfind("bokeh:", 0) == 0)
+          continue;
+        spec.attribute(n, pv.type(), pv.data());
+      }
+  }
+  spec.attribute("compression", opt.compression);
+  for (auto& kv : opt.attributes) spec.attribute(kv.first, kv.second);
+
+  std::vector<float> buf((size_t)width * height * nch);
+  for (int c = 0; c < nch; ++c) {
+    if (channels[c].data.size() != (size_t)width * height)
+      throw Error(path + ": internal: channel " + channels[c].name + " has the wrong size");
+    for (size_t i = 0; i < (size_t)width * height; ++i) buf[i * nch + c] = channels[c].data[i];
+  }
+  std::string tmp = temp_path_for(path);
+  auto out = OIIO::ImageOutput::create(tmp);
+  if (!out) throw Error(path + ": cannot create an EXR writer: " + OIIO::geterror());
+  bool ok = out->open(tmp, spec) && out->write_image(OIIO::TypeDesc::FLOAT, buf.data()) && out->close();
+  if (!ok) {
+    std::string e = out->geterror();
+    out.reset();
+    std::remove(tmp.c_str());
+    throw Error(path + ": write failed: " + e);
+  }
+  out.reset();
+  commit(tmp, path);
+}
+
+void write_preview(const std::string& path, int width, int height, const std::vector<float>& rgba, float exposure) {
+  std::vector<unsigned char> px((size_t)width * height * 3);
+  float gain = std::pow(2.f, exposure);
+  for (size_t i = 0; i < (size_t)width * height; ++i)
+    for (int c = 0; c < 3; ++c) {
+      float v = rgba[i * 4 + c] * gain;
+      if (!(v > 0.f)) v = 0.f;  // NaN -> 0
+      if (v > 1.f) v = 1.f;
+      v = v <= 0.0031308f ? 12.92f * v : 1.055f * std::pow(v, 1.f / 2.4f) - 0.055f;
+      px[i * 3 + c] = (unsigned char)std::lround(v * 255.f);
+    }
+  std::string tmp = temp_path_for(path);
+  auto out = OIIO::ImageOutput::create(tmp);
+  if (!out) throw Error(path + ": cannot create a writer for this extension: " + OIIO::geterror());
+  OIIO::ImageSpec spec(width, height, 3, OIIO::TypeDesc::UINT8);
+  bool ok = out->open(tmp, spec) && out->write_image(OIIO::TypeDesc::UINT8, px.data()) && out->close();
+  if (!ok) {
+    std::string e = out->geterror();
+    out.reset();
+    std::remove(tmp.c_str());
+    throw Error(path + ": write failed: " + e);
+  }
+  out.reset();
+  commit(tmp, path);
+}
+
+}  // namespace bokeh

@@ -1,0 +1,89 @@
+// Render passes in and out: channel discovery across parts and layers, depth
+// conventions, atomic EXR writes and previews.  Only this room talks to
+// OpenImageIO.
+#pragma once
+#include <map>
+#include <string>
+#include <vector>
+
+namespace bokeh {
+
+enum class DepthMode { Z, Distance, Inverse };
+DepthMode parse_depth_mode(const std::string& s);
+const char* depth_mode_name(DepthMode m);
+
+struct Channel {
+  std::string name;
+  std::vector<float> data;  // width * height
+  bool half = false;        // stored as half in the file
+};
+
+struct RenderPass {
+  std::string path;
+  int width = 0, height = 0;            // data window size
+  int x0 = 0, y0 = 0;                   // data window origin
+  int full_width = 0, full_height = 0;  // display window size
+  int full_x = 0, full_y = 0;           // display window origin
+  std::vector<float> rgba;              // 4 floats per pixel, linear; A = 1 when absent
+  bool has_alpha = false;
+  std::string color_names[4];           // as found in the file
+  std::vector<float> depth;             // raw depth as stored
+  std::string depth_name;
+  std::string depth_source;             // file the depth came from
+  std::vector<Channel> extra;           // every other channel, for pass-through
+  std::map<std::string, std::string> attributes;  // string-typed header attributes (for camera-from-file)
+  void* metadata = nullptr;             // owned OIIO::ParamValueList of the colour part
+  RenderPass() = default;
+  RenderPass(const RenderPass&) = delete;
+  RenderPass& operator=(const RenderPass&) = delete;
+  RenderPass(RenderPass&& o) noexcept;
+  RenderPass& operator=(RenderPass&& o) noexcept;
+  ~RenderPass();
+};
+
+struct ReadOptions {
+  std::string depth_channel;  // exact name; empty = discover
+  std::string depth_file;     // separate depth file; empty = same file
+  std::string layer;          // colour layer prefix, e.g. "ViewLayer.Combined"; empty = discover
+  bool keep_extra = true;     // read the other channels for pass-through
+};
+
+// Reads a render pass. Throws bokeh::Error naming the file and what is wrong
+// (for a missing depth channel, the list of channels found).
+RenderPass read_pass(const std::string& path, const ReadOptions& opt);
+
+// Lists "part N (name): ch, ch, ..." for `bokeh render --list-channels`.
+std::string describe_channels(const std::string& path);
+
+// Converts stored depth to planar camera z in scene units, in place, per the
+// documented convention.  `fx_px` (focal length in pixels) is needed for
+// Distance mode (throws if <= 0).  Returns counts of invalid (NaN, <= 0)
+// values, which become +inf (treated as at infinity).
+struct DepthStats {
+  long invalid = 0;
+  long infinite = 0;
+  double zmin = 0, zmax = 0;
+};
+DepthStats convert_depth(std::vector<float>& depth, int width, int height, int x0, int y0,
+                         int full_width, int full_height, int full_x, int full_y, DepthMode mode,
+                         double fx_px);
+
+struct WriteOptions {
+  bool half = false;
+  std::string compression = "zip";
+  std::map<std::string, std::string> attributes;  // our own attributes, e.g. "bokeh:lens"
+  const RenderPass* source = nullptr;             // windows and metadata to carry over
+};
+
+// Writes an EXR atomically: a temporary file beside `path`, then a rename.  A
+// failure removes the temporary and leaves any existing `path` untouched.
+void write_exr_atomic(const std::string& path, int width, int height,
+                      const std::vector<Channel>& channels, const WriteOptions& opt);
+
+// Writes an 8-bit sRGB PNG preview (clip to [0, 1] after `exposure` stops), atomically.
+void write_preview(const std::string& path, int width, int height, const std::vector<float>& rgba,
+                   float exposure = 0.f);
+
+bool file_exists(const std::string& path);
+
+}  // namespace bokeh

@@ -1,0 +1,101 @@
+// The lens model (docs/lens-model.md): bokeh profiles, diaphragm, cat's eye,
+// and the camera that turns depth into a signed circle-of-confusion radius.
+// One JSON format for renderer, tracer and fitter.
+#pragma once
+#include <string>
+#include <vector>
+
+#include "kernels/bokeh_math.h"
+
+namespace bokeh {
+
+enum class ProfileFamily { Flat, Gaussian, RampUp, RampDown, Donut, Rim, Table };
+
+const char* family_name(ProfileFamily f);
+// Parses "flat", "gaussian", "ramp_up", "ramp_down", "donut", "rim", "table".
+// Throws naming `where` when unknown.
+ProfileFamily parse_family(const std::string& s, const std::string& where);
+
+// A radial density p(rho) on [0, 1]. Parameters per family:
+//   gaussian: a = sigma (> 0)          ramp_up / ramp_down: a = strength in [0, 1]
+//   donut: a = inner radius [0, 1), b = edge softness >= 0
+//   rim: a = rim strength >= 0, b = rim width (0, 1]
+//   table: values at equally spaced rho = k / (n - 1), n in [2, 64], all >= 0
+struct Profile {
+  ProfileFamily family = ProfileFamily::Flat;
+  float a = 0.f, b = 0.f;
+  std::vector<float> table;
+
+  static Profile flat() { return {}; }
+  static Profile gaussian(float sigma) { return {ProfileFamily::Gaussian, sigma, 0.f, {}}; }
+  static Profile ramp_up(float t) { return {ProfileFamily::RampUp, t, 0.f, {}}; }
+  static Profile ramp_down(float t) { return {ProfileFamily::RampDown, t, 0.f, {}}; }
+  static Profile donut(float inner, float soft = 0.f) { return {ProfileFamily::Donut, inner, soft, {}}; }
+  static Profile rim(float strength, float width) { return {ProfileFamily::Rim, strength, width, {}}; }
+  static Profile tabulated(std::vector<float> v) { return {ProfileFamily::Table, 0.f, 0.f, std::move(v)}; }
+
+  // Throws bokeh::Error "<where>.<field> = <value>: <rule>".
+  void validate(const std::string& where) const;
+  // Evaluates the unnormalised p(rho) through the shared header.
+  float eval(float rho) const;
+  // M1 = integral_0^1 p(rho) rho drho (double precision quadrature).
+  double moment1() const;
+  // Writes this profile's record (BK_P_SIZE floats) with the given norm.
+  void write_record(float* rec, float norm) const;
+};
+
+struct Lens {
+  std::string name = "custom";
+  Profile far = Profile::flat();
+  Profile near = Profile::flat();
+  int blades = 0;              // 0 = circle, else 3..16
+  float rotation_deg = 0.f;    // angle of the first blade vertex, counter-clockwise from +x
+  float curvature = 0.f;       // 0 = straight blades, 1 = circle
+  float cat_k = 0.f;           // squeeze at the corner: s(1) = 1 - k, k in [0, 1)
+  float cat_gamma = 2.f;       // > 0
+
+  void validate(const std::string& where) const;
+  // Theta = integral over theta of r_edge(theta)^2 (aperture area = Theta / 2).
+  double theta_integral() const;
+  // The flat float block the shared maths reads, for an image of width x height
+  // pixels whose optical centre is the image centre.
+  std::vector<float> block(int width, int height) const;
+};
+
+// Named presets: "ideal" (flat circle), "gaussian", "vintage" (ramp-down
+// centre-bright far, bright-rim near), "mirror" (donut), "soap-bubble"
+// (bright rim), "anamorphic-ish" (cat's eye heavy), "hexagon", "heptagon".
+std::vector<std::string> preset_names();
+Lens preset(const std::string& name);  // throws on unknown, listing names
+
+// A profile from a flag: "flat", "gaussian:0.4", "ramp_up:0.8", "donut:0.45:0.05",
+// "rim:2:0.15", "table:1,0.9,0.6,0.2".
+Profile parse_profile_spec(const std::string& spec, const std::string& where);
+
+// JSON (see docs/lens-format.md). `source` names the file for messages.
+Lens lens_from_json_text(const std::string& text, const std::string& source);
+Lens load_lens(const std::string& path);
+std::string lens_to_json(const Lens& lens);
+
+// The camera: how depth becomes a signed CoC radius in pixels.
+struct Camera {
+  enum class Mode { Physical, Artist };
+  Mode mode = Mode::Physical;
+  // physical (model.md section 1)
+  double focal_mm = 50.0;
+  double fstop = 2.8;
+  double focus = 0.0;          // focus distance, scene units
+  double sensor_width_mm = 36.0;
+  double unit_mm = 1000.0;     // mm per scene unit (m -> 1000)
+  // artist: R = scale * (1/focus - 1/z), clamped to +-max_radius
+  double artist_scale = 0.0;   // pixels * scene units
+  double max_radius = 256.0;   // clamp for both modes, pixels
+
+  void validate() const;
+  // Signed sprite radius (pixels): > 0 behind focus, < 0 in front. `width_px`
+  // is the image (display) width. z in scene units, may be +inf.
+  double radius_px(double z, int width_px) const;
+  std::string describe() const;
+};
+
+}  // namespace bokeh

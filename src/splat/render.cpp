@@ -1,0 +1,287 @@
+#include "splat/render.h"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <map>
+#include <mutex>
+#include <thread>
+
+#include "cl/cl.h"
+#include "core/error.h"
+#include "kernels/bokeh_splat.h"
+
+namespace bokeh {
+namespace {
+
+double now_ms() {
+  using namespace std::chrono;
+  return duration<double, std::milli>(steady_clock::now().time_since_epoch()).count();
+}
+
+struct Particles {
+  int w = 0, h = 0, nbx = 0, nby = 0, rmax = 0, nlayers = 1;
+  std::vector<float> L, col, geo, nrm, bmax;
+  std::vector<int> lay;
+};
+
+int thread_count(int requested) {
+  int n = requested > 0 ? requested : (int)std::thread::hardware_concurrency();
+  return std::max(1, n);
+}
+
+// Runs f(i) for i in [0, n) on `threads` threads, dynamically scheduled.
+template <class F>
+void parallel_for(int n, int threads, F&& f) {
+  std::atomic<int> next{0};
+  auto work = [&] {
+    for (int i; (i = next.fetch_add(1)) < n;) f(i);
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < std::min(threads, n); ++t) pool.emplace_back(work);
+  work();
+  for (auto& t : pool) t.join();
+}
+
+}  // namespace
+
+int LayerPlan::layer_of(float R) const {
+  for (int l = 0; l < (int)upper.size() - 1; ++l)
+    if (R < upper[l]) return l;
+  return (int)upper.size() - 1;
+}
+
+LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned char>& valid, int max_layers) {
+  LayerPlan plan;
+  std::vector<float> v;
+  v.reserve(R.size());
+  for (size_t i = 0; i < R.size(); ++i)
+    if (valid[i]) v.push_back(R[i]);
+  if (v.empty() || max_layers <= 1) {
+    plan.upper = {INFINITY};
+    return plan;
+  }
+  std::sort(v.begin(), v.end());
+  // intervals [lo, hi) on the sorted radii
+  std::vector<std::pair<float, float>> iv;
+  size_t i = 0;
+  while (i < v.size()) {
+    float a = v[i], hi;
+    if (std::fabs(a) < 1.f) hi = 1.f;                        // in-focus layer
+    else if (a > 0) hi = a + std::max(2.f, 0.5f * a);        // far side grows outward
+    else {                                                   // near side: |R| shrinks toward focus
+      float m = -a;
+      hi = -(m - std::max(2.f, 0.5f * m / 1.5f));            // the same width measured at the outer end
+      hi = std::min(hi, -1.f);
+      if (hi <= a) hi = std::nextafter(a, INFINITY);
+    }
+    size_t j = std::upper_bound(v.begin() + i, v.end(), std::nextafter(hi, -INFINITY)) - v.begin();
+    j = std::max(j, i + 1);
+    iv.push_back({a, hi});
+    i = j;
+  }
+  // too many: merge the neighbours whose union is narrowest
+  while ((int)iv.size() > max_layers) {
+    size_t best = 0;
+    float bw = INFINITY;
+    for (size_t k = 0; k + 1 < iv.size(); ++k) {
+      float wdt = iv[k + 1].second - iv[k].first;
+      if (wdt < bw) { bw = wdt; best = k; }
+    }
+    iv[best].second = iv[best + 1].second;
+    iv.erase(iv.begin() + best + 1);
+  }
+  for (size_t k = 0; k < iv.size(); ++k) plan.upper.push_back(k + 1 < iv.size() ? iv[k + 1].first : INFINITY);
+  return plan;
+}
+
+namespace {
+
+Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int max_layers,
+                  RenderStats& st) {
+  Particles P;
+  P.w = in.width;
+  P.h = in.height;
+  const size_t n = (size_t)P.w * P.h;
+  P.L = lens.block(in.full_width, in.full_height);
+  // optical centre in data-window pixel coordinates
+  P.L[BK_L_CX] = 0.5f * in.full_width - in.offset_x;
+  P.L[BK_L_CY] = 0.5f * in.full_height - in.offset_y;
+  P.col.resize(4 * n);
+  P.geo.resize(4 * n);
+  P.nrm.resize(n);
+  P.lay.resize(n);
+  std::vector<float> R(n);
+  std::vector<unsigned char> valid(n);
+  for (size_t p = 0; p < n; ++p) {
+    const float* c = in.rgba + 4 * p;
+    bool ok = std::isfinite(c[0]) && std::isfinite(c[1]) && std::isfinite(c[2]) && std::isfinite(c[3]);
+    valid[p] = ok;
+    if (!ok) ++st.invalid_color;
+    for (int k = 0; k < 4; ++k) P.col[4 * p + k] = ok ? c[k] : 0.f;
+    double r = cam.radius_px(in.z[p], in.full_width);
+    if (std::fabs(r) >= cam.max_radius) ++st.clamped;
+    R[p] = (float)r;
+    int x = (int)(p % P.w), y = (int)(p / P.w);
+    float ex, ey;
+    float s = bk_film_squeeze(P.L.data(), x + 0.5f, y + 0.5f, &ex, &ey);
+    P.geo[4 * p] = R[p];
+    P.geo[4 * p + 1] = s;
+    P.geo[4 * p + 2] = ex;
+    P.geo[4 * p + 3] = ey;
+    P.nrm[p] = ok ? 1.f : 0.f;
+  }
+  LayerPlan plan = plan_layers(R, valid, std::min(max_layers, BK_MAX_LAYERS));
+  P.nlayers = plan.count();
+  st.layers = P.nlayers;
+  st.layer_upper = plan.upper;
+  for (size_t p = 0; p < n; ++p) P.lay[p] = plan.layer_of(R[p]);
+  P.nbx = (P.w + BK_BLOCK - 1) / BK_BLOCK;
+  P.nby = (P.h + BK_BLOCK - 1) / BK_BLOCK;
+  P.bmax.assign((size_t)P.nbx * P.nby, 0.f);
+  for (size_t p = 0; p < n; ++p) {
+    if (!valid[p]) continue;
+    int x = (int)(p % P.w), y = (int)(p / P.w);
+    float& b = P.bmax[(y / BK_BLOCK) * P.nbx + x / BK_BLOCK];
+    int fp = bk_footprint(R[p]);
+    b = std::max(b, (float)fp);
+    P.rmax = std::max(P.rmax, fp);
+    st.max_radius = std::max(st.max_radius, (double)std::fabs(R[p]));
+  }
+  return P;
+}
+
+void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats& st) {
+  const int n = P.w * P.h;
+  double t0 = now_ms();
+  parallel_for((n + 4095) / 4096, threads, [&](int chunk) {
+    int e = std::min(n, (chunk + 1) * 4096);
+    for (int p = chunk * 4096; p < e; ++p)
+      if (P.nrm[p] != 0.f)
+        P.nrm[p] = bk_particle_norm(P.L.data(), P.geo[4 * p], P.geo[4 * p + 1], P.geo[4 * p + 2], P.geo[4 * p + 3]);
+  });
+  double t1 = now_ms();
+  st.ms_norm = t1 - t0;
+  const int tiles_y = (P.h + BK_TILE - 1) / BK_TILE;
+  Progress prog("render (cpu)", tiles_y);
+  std::atomic<int> done{0};
+  parallel_for(tiles_y, threads, [&](int ty) {
+    for (int y = ty * BK_TILE; y < std::min(P.h, (ty + 1) * BK_TILE); ++y)
+      for (int x = 0; x < P.w; ++x)
+        bk_gather_pixel(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.bmax.data(), P.w,
+                        P.h, P.nbx, P.nby, P.rmax, P.nlayers, x, y, &out[4 * ((size_t)y * P.w + x)]);
+    prog.update(++done);
+  });
+  prog.finish();
+  st.ms_gather = now_ms() - t1;
+}
+
+void set_arg(cl_kernel k, int i, size_t sz, const void* v) {
+  cl_check(clSetKernelArg(k, i, sz, v), ("clSetKernelArg " + std::to_string(i)).c_str());
+}
+
+void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats& st) {
+  const size_t n = (size_t)P.w * P.h;
+  double t0 = now_ms();
+  ClBuffer bL(rt.buffer(CL_MEM_READ_ONLY, P.L.size() * 4, P.L.data()));
+  ClBuffer bcol(rt.buffer(CL_MEM_READ_ONLY, P.col.size() * 4, P.col.data()));
+  ClBuffer bgeo(rt.buffer(CL_MEM_READ_ONLY, P.geo.size() * 4, P.geo.data()));
+  ClBuffer bnrm(rt.buffer(CL_MEM_READ_WRITE, P.nrm.size() * 4, P.nrm.data()));
+  ClBuffer blay(rt.buffer(CL_MEM_READ_ONLY, P.lay.size() * 4, P.lay.data()));
+  ClBuffer bbmax(rt.buffer(CL_MEM_READ_ONLY, P.bmax.size() * 4, P.bmax.data()));
+  ClBuffer bout(rt.buffer(CL_MEM_WRITE_ONLY, n * 16));
+  cl_kernel kn = rt.kernel("bk_norm");
+  int ni = (int)n;
+  set_arg(kn, 0, sizeof(cl_mem), bL.ptr());
+  set_arg(kn, 1, sizeof(cl_mem), bgeo.ptr());
+  set_arg(kn, 2, sizeof(cl_mem), bnrm.ptr());
+  set_arg(kn, 3, sizeof(int), &ni);
+  size_t lsz = std::min<size_t>(256, rt.max_work_group());
+  size_t gsz = (n + lsz - 1) / lsz * lsz;
+  BK_CL(clEnqueueNDRangeKernel(rt.queue(), kn, 1, nullptr, &gsz, &lsz, 0, nullptr, nullptr));
+  BK_CL(clFinish(rt.queue()));
+  double t1 = now_ms();
+  st.ms_norm = t1 - t0;
+  cl_kernel kg = rt.kernel("bk_gather");
+  int args_i[6] = {P.w, P.h, P.nbx, P.nby, P.rmax, P.nlayers};
+  set_arg(kg, 0, sizeof(cl_mem), bL.ptr());
+  set_arg(kg, 1, sizeof(cl_mem), bcol.ptr());
+  set_arg(kg, 2, sizeof(cl_mem), bgeo.ptr());
+  set_arg(kg, 3, sizeof(cl_mem), bnrm.ptr());
+  set_arg(kg, 4, sizeof(cl_mem), blay.ptr());
+  set_arg(kg, 5, sizeof(cl_mem), bbmax.ptr());
+  for (int i = 0; i < 6; ++i) set_arg(kg, 6 + i, sizeof(int), &args_i[i]);
+  set_arg(kg, 12, sizeof(cl_mem), bout.ptr());
+  // Work-groups are whole 16x16 tiles (culling is per tile); enqueue in
+  // stripes of tile rows so progress shows and no launch runs too long.
+  size_t lx = BK_TILE, ly = BK_TILE;
+  while (lx * ly > rt.max_work_group() && ly > 1) ly /= 2;
+  const size_t gx = (P.w + BK_TILE - 1) / BK_TILE * BK_TILE;
+  const size_t gy_all = (P.h + BK_TILE - 1) / BK_TILE * BK_TILE;
+  const size_t stripe = 4 * BK_TILE;
+  Progress prog("render (opencl)", (long)gy_all);
+  for (size_t y = 0; y < gy_all; y += stripe) {
+    size_t off[2] = {0, y};
+    size_t g[2] = {gx, std::min(stripe, gy_all - y)};
+    size_t l[2] = {lx, ly};
+    BK_CL(clEnqueueNDRangeKernel(rt.queue(), kg, 2, off, g, l, 0, nullptr, nullptr));
+    BK_CL(clFinish(rt.queue()));
+    prog.update((long)(y + g[1]));
+  }
+  prog.finish();
+  BK_CL(clEnqueueReadBuffer(rt.queue(), bout.get(), CL_TRUE, 0, n * 16, out.data(), 0, nullptr, nullptr));
+  st.ms_gather = now_ms() - t1;
+}
+
+std::mutex g_rt_mu;
+std::map<std::string, std::weak_ptr<ClRuntime>> g_rt;
+
+}  // namespace
+
+std::shared_ptr<ClRuntime> shared_cl_runtime(const std::string& device, std::string* why) {
+  std::lock_guard<std::mutex> lk(g_rt_mu);
+  auto& slot = g_rt[device];
+  if (auto p = slot.lock()) return p;
+  std::unique_ptr<ClRuntime> rt = ClRuntime::create(device, why);
+  if (!rt) return nullptr;
+  std::shared_ptr<ClRuntime> sp(std::move(rt));
+  slot = sp;
+  return sp;
+}
+
+std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const Lens& lens,
+                                const RenderOptions& opt, RenderStats* stats_out) {
+  RenderStats st;
+  double t0 = now_ms();
+  if (in.width <= 0 || in.height <= 0) throw Error("render: empty frame");
+  cam.validate();
+  lens.validate("lens");
+  Particles P = prepare(in, cam, lens, opt.max_layers, st);
+  double t1 = now_ms();
+  st.ms_prepare = t1 - t0;
+  std::vector<float> out((size_t)in.width * in.height * 4, 0.f);
+  std::shared_ptr<ClRuntime> rt;
+  if (opt.path != RenderOptions::Path::Cpu) {
+    std::string why;
+    rt = shared_cl_runtime(opt.device, &why);
+    if (!rt) {
+      if (opt.path == RenderOptions::Path::OpenCL) throw Error("OpenCL was demanded but is unavailable: " + why);
+      st.fallback_reason = why;
+      log_warn("OpenCL unavailable, falling back to the CPU path: " + why);
+    }
+  }
+  if (rt) {
+    st.path = "opencl: " + rt->device_name();
+    render_cl(*rt, P, out, st);
+  } else {
+    int th = thread_count(opt.threads);
+    st.path = "cpu (" + std::to_string(th) + " threads)";
+    render_cpu(P, out, th, st);
+  }
+  st.ms_total = now_ms() - t0;
+  if (stats_out) *stats_out = st;
+  return out;
+}
+
+}  // namespace bokeh

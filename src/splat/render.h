@@ -1,0 +1,66 @@
+// The splat renderer: particles from a render pass, depth layers, and the
+// two paths (OpenCL and plain C++) that evaluate the same shared maths.
+#pragma once
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "lens/lens.h"
+
+namespace bokeh {
+
+class ClRuntime;
+
+// Depth layers in signed-radius space (front to back = ascending signed R).
+// Rule (docs/renderer.md): |R| < 1 px is the in-focus layer; on each side a
+// layer starting at the first occupied radius a spans max(2 px, 0.5 |a|);
+// empty ranges make no layer; more than max_layers merge the narrowest
+// neighbours.  `upper[l]` is the exclusive upper bound of layer l.
+struct LayerPlan {
+  std::vector<float> upper;
+  int count() const { return (int)upper.size(); }
+  int layer_of(float R) const;
+};
+LayerPlan plan_layers(const std::vector<float>& signed_radius, const std::vector<unsigned char>& valid,
+                      int max_layers);
+
+struct RenderOptions {
+  enum class Path { Auto, Cpu, OpenCL };
+  Path path = Path::Auto;       // Auto: OpenCL, falling back to CPU with a logged warning
+  std::string device;           // OpenCL device hint (substring)
+  int threads = 0;              // CPU path threads; 0 = hardware concurrency
+  int max_layers = 16;          // 1 = a single layer (plain sum, no occlusion)
+};
+
+struct RenderStats {
+  std::string path;             // "opencl: <device>" or "cpu (N threads)"
+  std::string fallback_reason;  // why OpenCL was not used, if it was not
+  int layers = 0;
+  std::vector<float> layer_upper;
+  long invalid_color = 0;       // NaN / Inf colour pixels (spread as nothing, filled around)
+  long clamped = 0;             // radii clamped to the camera's max radius
+  double max_radius = 0;
+  double ms_prepare = 0, ms_norm = 0, ms_gather = 0, ms_total = 0;
+};
+
+// Input of a render: linear premultiplied RGBA and planar depth z in scene
+// units (+inf allowed), width x height pixels of the data window, which sits
+// at (x0 - full_x, y0 - full_y) inside a full_width x full_height display
+// window (the optical centre is the display window's centre).
+struct FrameInput {
+  const float* rgba = nullptr;
+  const float* z = nullptr;
+  int width = 0, height = 0;
+  int offset_x = 0, offset_y = 0;
+  int full_width = 0, full_height = 0;
+};
+
+// Renders; returns RGBA (width * height * 4).  Throws bokeh::Error.
+std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const Lens& lens,
+                                const RenderOptions& opt, RenderStats* stats = nullptr);
+
+// A reusable OpenCL runtime for repeated renders (benchmarks, sequences).
+// Returns nullptr (and the reason) when OpenCL is unavailable.
+std::shared_ptr<ClRuntime> shared_cl_runtime(const std::string& device, std::string* why);
+
+}  // namespace bokeh

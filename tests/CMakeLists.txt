@@ -1,0 +1,10 @@
+find_package(GTest REQUIRED)
+include(GoogleTest)
+set(TEST_SOURCES test_lens.cpp test_splat.cpp test_io.cpp)
+add_executable(bokeh_tests ${TEST_SOURCES} test_util.cpp)
+target_link_libraries(bokeh_tests PRIVATE bokeh_core GTest::gtest GTest::gtest_main)
+target_compile_definitions(bokeh_tests PRIVATE BOKEH_EXE="$<TARGET_FILE:bokeh>"
+                                               BOKEH_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+add_dependencies(bokeh_tests bokeh)
+gtest_discover_tests(bokeh_tests DISCOVERY_TIMEOUT 60 PROPERTIES ENVIRONMENT "POCL_CACHE_DIR=${CMAKE_BINARY_DIR}/pocl-cache")
+add_test(NAME kernels_compile COMMAND bokeh_clcheck --require)
