@@ -17,12 +17,12 @@ __kernel void bk_norm(__constant const float* L, __global const float* geo,
 __kernel void bk_gather(__constant const float* L, __global const float* col,
                         __global const float* geo, __global const float* nrm,
                         __global const int* lay, __global const float* bmax,
-                        int width, int height, int nbx, int nby, int rmax, int nlayers,
-                        __global float* out) {
+                        int pw, int ph, int pad, int width, int height, int nbx, int nby,
+                        int rmax, int nlayers, __global float* out) {
   int ox = get_global_id(0), oy = get_global_id(1);
   if (ox >= width || oy >= height) return;
   float o[4];
-  bk_gather_pixel(L, col, geo, nrm, lay, bmax, width, height, nbx, nby, rmax, nlayers, ox, oy, o);
+  bk_gather_pixel(L, col, geo, nrm, lay, bmax, pw, ph, pad, nbx, nby, rmax, nlayers, ox, oy, o);
   int p = oy * width + ox;
   out[4 * p] = o[0];
   out[4 * p + 1] = o[1];

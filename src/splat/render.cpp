@@ -21,7 +21,7 @@ double now_ms() {
 }
 
 struct Particles {
-  int w = 0, h = 0, nbx = 0, nby = 0, rmax = 0, nlayers = 1;
+  int w = 0, h = 0, pw = 0, ph = 0, pad = 0, nbx = 0, nby = 0, rmax = 0, nlayers = 1;
   std::vector<float> L, col, geo, nrm, bmax;
   std::vector<int> lay;
 };
@@ -108,10 +108,6 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   // optical centre in data-window pixel coordinates
   P.L[BK_L_CX] = 0.5f * in.full_width - in.offset_x;
   P.L[BK_L_CY] = 0.5f * in.full_height - in.offset_y;
-  P.col.resize(4 * n);
-  P.geo.resize(4 * n);
-  P.nrm.resize(n);
-  P.lay.resize(n);
   std::vector<float> R(n);
   std::vector<unsigned char> valid(n);
   for (size_t p = 0; p < n; ++p) {
@@ -119,41 +115,59 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
     bool ok = std::isfinite(c[0]) && std::isfinite(c[1]) && std::isfinite(c[2]) && std::isfinite(c[3]);
     valid[p] = ok;
     if (!ok) ++st.invalid_color;
-    for (int k = 0; k < 4; ++k) P.col[4 * p + k] = ok ? c[k] : 0.f;
     double r = cam.radius_px(in.z[p], in.full_width);
     if (std::fabs(r) >= cam.max_radius) ++st.clamped;
     R[p] = (float)r;
-    int x = (int)(p % P.w), y = (int)(p / P.w);
-    float ex, ey;
-    float s = bk_film_squeeze(P.L.data(), x + 0.5f, y + 0.5f, &ex, &ey);
-    P.geo[4 * p] = R[p];
-    P.geo[4 * p + 1] = s;
-    P.geo[4 * p + 2] = ex;
-    P.geo[4 * p + 3] = ey;
-    P.nrm[p] = ok ? 1.f : 0.f;
+    if (ok) st.max_radius = std::max(st.max_radius, (double)std::fabs(R[p]));
   }
   LayerPlan plan = plan_layers(R, valid, std::min(max_layers, BK_MAX_LAYERS));
   P.nlayers = plan.count();
   st.layers = P.nlayers;
   st.layer_upper = plan.upper;
-  for (size_t p = 0; p < n; ++p) P.lay[p] = plan.layer_of(R[p]);
-  P.nbx = (P.w + BK_BLOCK - 1) / BK_BLOCK;
-  P.nby = (P.h + BK_BLOCK - 1) / BK_BLOCK;
+  // pad by the largest footprint among the edge pixels, which are repeated outward
+  int pad = 0;
+  for (int x = 0; x < P.w; ++x) pad = std::max({pad, bk_footprint(R[x]), bk_footprint(R[(size_t)(P.h - 1) * P.w + x])});
+  for (int y = 0; y < P.h; ++y) pad = std::max({pad, bk_footprint(R[(size_t)y * P.w]), bk_footprint(R[(size_t)y * P.w + P.w - 1])});
+  P.pad = pad;
+  P.pw = P.w + 2 * pad;
+  P.ph = P.h + 2 * pad;
+  const size_t np = (size_t)P.pw * P.ph;
+  P.col.resize(4 * np);
+  P.geo.resize(4 * np);
+  P.nrm.resize(np);
+  P.lay.resize(np);
+  for (int gy = 0; gy < P.ph; ++gy)
+    for (int gx = 0; gx < P.pw; ++gx) {
+      int x = std::clamp(gx - pad, 0, P.w - 1), y = std::clamp(gy - pad, 0, P.h - 1);
+      size_t s = (size_t)y * P.w + x, p = (size_t)gy * P.pw + gx;
+      const float* c = in.rgba + 4 * s;
+      for (int k = 0; k < 4; ++k) P.col[4 * p + k] = valid[s] ? c[k] : 0.f;
+      float ex, ey;
+      // film position of the particle itself (outside the frame for the padding)
+      float sq = bk_film_squeeze(P.L.data(), gx - pad + 0.5f, gy - pad + 0.5f, &ex, &ey);
+      P.geo[4 * p] = R[s];
+      P.geo[4 * p + 1] = sq;
+      P.geo[4 * p + 2] = ex;
+      P.geo[4 * p + 3] = ey;
+      P.nrm[p] = valid[s] ? 1.f : 0.f;
+      P.lay[p] = plan.layer_of(R[s]);
+    }
+  P.nbx = (P.pw + BK_BLOCK - 1) / BK_BLOCK;
+  P.nby = (P.ph + BK_BLOCK - 1) / BK_BLOCK;
   P.bmax.assign((size_t)P.nbx * P.nby, 0.f);
-  for (size_t p = 0; p < n; ++p) {
-    if (!valid[p]) continue;
-    int x = (int)(p % P.w), y = (int)(p / P.w);
+  for (size_t p = 0; p < np; ++p) {
+    if (P.nrm[p] == 0.f) continue;
+    int x = (int)(p % P.pw), y = (int)(p / P.pw);
     float& b = P.bmax[(y / BK_BLOCK) * P.nbx + x / BK_BLOCK];
-    int fp = bk_footprint(R[p]);
+    int fp = bk_footprint(P.geo[4 * p]);
     b = std::max(b, (float)fp);
     P.rmax = std::max(P.rmax, fp);
-    st.max_radius = std::max(st.max_radius, (double)std::fabs(R[p]));
   }
   return P;
 }
 
 void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats& st) {
-  const int n = P.w * P.h;
+  const int n = P.pw * P.ph;
   double t0 = now_ms();
   parallel_for((n + 4095) / 4096, threads, [&](int chunk) {
     int e = std::min(n, (chunk + 1) * 4096);
@@ -169,8 +183,8 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
   parallel_for(tiles_y, threads, [&](int ty) {
     for (int y = ty * BK_TILE; y < std::min(P.h, (ty + 1) * BK_TILE); ++y)
       for (int x = 0; x < P.w; ++x)
-        bk_gather_pixel(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.bmax.data(), P.w,
-                        P.h, P.nbx, P.nby, P.rmax, P.nlayers, x, y, &out[4 * ((size_t)y * P.w + x)]);
+        bk_gather_pixel(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.bmax.data(), P.pw,
+                        P.ph, P.pad, P.nbx, P.nby, P.rmax, P.nlayers, x, y, &out[4 * ((size_t)y * P.w + x)]);
     prog.update(++done);
   });
   prog.finish();
@@ -182,7 +196,7 @@ void set_arg(cl_kernel k, int i, size_t sz, const void* v) {
 }
 
 void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats& st) {
-  const size_t n = (size_t)P.w * P.h;
+  const size_t n = (size_t)P.w * P.h, np = (size_t)P.pw * P.ph;
   double t0 = now_ms();
   ClBuffer bL(rt.buffer(CL_MEM_READ_ONLY, P.L.size() * 4, P.L.data()));
   ClBuffer bcol(rt.buffer(CL_MEM_READ_ONLY, P.col.size() * 4, P.col.data()));
@@ -192,27 +206,27 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   ClBuffer bbmax(rt.buffer(CL_MEM_READ_ONLY, P.bmax.size() * 4, P.bmax.data()));
   ClBuffer bout(rt.buffer(CL_MEM_WRITE_ONLY, n * 16));
   cl_kernel kn = rt.kernel("bk_norm");
-  int ni = (int)n;
+  int ni = (int)np;
   set_arg(kn, 0, sizeof(cl_mem), bL.ptr());
   set_arg(kn, 1, sizeof(cl_mem), bgeo.ptr());
   set_arg(kn, 2, sizeof(cl_mem), bnrm.ptr());
   set_arg(kn, 3, sizeof(int), &ni);
   size_t lsz = std::min<size_t>(256, rt.max_work_group());
-  size_t gsz = (n + lsz - 1) / lsz * lsz;
+  size_t gsz = (np + lsz - 1) / lsz * lsz;
   BK_CL(clEnqueueNDRangeKernel(rt.queue(), kn, 1, nullptr, &gsz, &lsz, 0, nullptr, nullptr));
   BK_CL(clFinish(rt.queue()));
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
   cl_kernel kg = rt.kernel("bk_gather");
-  int args_i[6] = {P.w, P.h, P.nbx, P.nby, P.rmax, P.nlayers};
+  int args_i[9] = {P.pw, P.ph, P.pad, P.w, P.h, P.nbx, P.nby, P.rmax, P.nlayers};
   set_arg(kg, 0, sizeof(cl_mem), bL.ptr());
   set_arg(kg, 1, sizeof(cl_mem), bcol.ptr());
   set_arg(kg, 2, sizeof(cl_mem), bgeo.ptr());
   set_arg(kg, 3, sizeof(cl_mem), bnrm.ptr());
   set_arg(kg, 4, sizeof(cl_mem), blay.ptr());
   set_arg(kg, 5, sizeof(cl_mem), bbmax.ptr());
-  for (int i = 0; i < 6; ++i) set_arg(kg, 6 + i, sizeof(int), &args_i[i]);
-  set_arg(kg, 12, sizeof(cl_mem), bout.ptr());
+  for (int i = 0; i < 9; ++i) set_arg(kg, 6 + i, sizeof(int), &args_i[i]);
+  set_arg(kg, 15, sizeof(cl_mem), bout.ptr());
   // Work-groups are whole 16x16 tiles (culling is per tile); enqueue in
   // stripes of tile rows so progress shows and no launch runs too long.
   size_t lx = BK_TILE, ly = BK_TILE;

@@ -1,0 +1,246 @@
+// The splat renderer: point lights against the analytic sprite, energy,
+// near/far mirroring, CPU against OpenCL, determinism, occlusion halo.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+
+#include "kernels/bokeh_splat.h"
+#include "test_util.h"
+
+using namespace bokeh;
+
+namespace {
+
+struct Case {
+  float R;       // signed radius, px
+  int x, y;      // light pixel
+};
+
+// Expected image of a unit point light: the continuous sprite density
+// averaged over each pixel (8x8 sub-samples).
+std::vector<double> analytic_sprite(const Lens& lens, int w, int h, int lx, int ly, float R) {
+  auto L = lens.block(w, h);
+  float ex, ey;
+  float s = bk_film_squeeze(L.data(), lx + 0.5f, ly + 0.5f, &ex, &ey);
+  std::vector<double> E((size_t)w * h, 0.0);
+  int r = (int)std::ceil(std::fabs(R)) + 2;
+  for (int y = std::max(0, ly - r); y <= std::min(h - 1, ly + r); ++y)
+    for (int x = std::max(0, lx - r); x <= std::min(w - 1, lx + r); ++x) {
+      double acc = 0;
+      for (int j = 0; j < 8; ++j)
+        for (int i = 0; i < 8; ++i) {
+          float dx = (x - lx) + (i + 0.5f) / 8 - 0.5f, dy = (y - ly) + (j + 0.5f) / 8 - 0.5f;
+          acc += bk_sprite_density(L.data(), dx, -dy, R, s, ex, ey);
+        }
+      E[(size_t)y * w + x] = acc / 64;
+    }
+  return E;
+}
+
+bt::Frame light_frame(int w, int h, const Camera& cam, int lx, int ly, float R, float energy) {
+  // an empty, transparent background in focus: it covers every pixel but
+  // occludes nothing, so the light is isolated whichever side of focus it is
+  bt::Frame f(w, h, (float)cam.focus, 0, 0, 0, 0);
+  f.set(lx, ly, energy, 0.5f * energy, 0.25f * energy, (float)bt::depth_for_radius(cam, R, w));
+  return f;
+}
+
+double sum_channel(const std::vector<float>& img, int c) {
+  double s = 0;
+  for (size_t i = c; i < img.size(); i += 4) s += img[i];
+  return s;
+}
+
+Lens test_lens(const Profile& far, const Profile& near, int blades, float k) {
+  Lens l;
+  l.far = far;
+  l.near = near;
+  l.blades = blades;
+  l.rotation_deg = 10;
+  l.curvature = 0.2f;
+  l.cat_k = k;
+  l.cat_gamma = 2;
+  return l;
+}
+
+}  // namespace
+
+// An isolated point light renders as profile x diaphragm x squeeze.  The
+// renderer box-filters the outline with a linear edge ramp, so pixels cut by
+// the outline differ from the exact pixel integral; that error lives in a
+// one-pixel rim, and its share of the sprite's energy shrinks like 1/R: the
+// tolerance on the relative L1 error is 0.06 + 0.5 / R (measured: well inside).
+// Energy is kept by construction to float rounding: 1e-3 is asked, 1e-5 seen.
+TEST(PointLight, MatchesAnalyticSpriteAndKeepsEnergy) {
+  const int w = 160, h = 120;
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 64;
+  std::vector<Lens> lenses = {
+      test_lens(Profile::gaussian(0.5f), Profile::rim(1.5f, 0.2f), 7, 0.4f),
+      test_lens(Profile::ramp_up(0.8f), Profile::ramp_down(0.7f), 0, 0.0f),
+      test_lens(Profile::flat(), Profile::donut(0.4f, 0.1f), 5, 0.5f),
+      test_lens(Profile::tabulated({0.5f, 1.0f, 0.7f, 1.4f}), Profile::flat(), 6, 0.3f),
+  };
+  std::vector<Case> cases = {{1.6f, 80, 60}, {6.0f, 80, 60},   {-6.0f, 80, 60}, {20.0f, 50, 40},
+                             {-20.0f, 120, 90}, {14.0f, 30, 25}, {-3.0f, 135, 20}};
+  for (size_t li = 0; li < lenses.size(); ++li)
+    for (const Case& c : cases) {
+      bt::Frame f = light_frame(w, h, cam, c.x, c.y, c.R, 100.0f);
+      RenderStats st;
+      auto img = bt::render(f, cam, lenses[li], false, 16, &st);
+      auto E = analytic_sprite(lenses[li], w, h, c.x, c.y, c.R);
+      double l1 = 0, tot = 0;
+      for (size_t p = 0; p < E.size(); ++p) {
+        l1 += std::fabs(img[4 * p] - 100.0 * E[p]);
+        tot += 100.0 * E[p];
+      }
+      double rel = l1 / tot, tol = 0.06 + 0.5 / std::fabs(c.R);
+      EXPECT_LT(rel, tol) << "lens " << li << " R " << c.R << " at " << c.x << "," << c.y;
+      EXPECT_NEAR(sum_channel(img, 0), 100.0, 0.1) << "energy, lens " << li << " R " << c.R;
+      EXPECT_NEAR(sum_channel(img, 1), 50.0, 0.05);
+      EXPECT_EQ(st.layers, 2);  // the light and the background
+    }
+}
+
+TEST(PointLight, EnergyKeptAtEveryRadiusAndFamily) {
+  const int w = 200, h = 200;
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 128;
+  std::vector<Profile> fams = {Profile::flat(),         Profile::gaussian(0.3f),  Profile::ramp_up(1.0f),
+                               Profile::ramp_down(1.0f), Profile::donut(0.5f),     Profile::rim(3.0f, 0.1f),
+                               Profile::tabulated({0.0f, 0.2f, 1.0f, 0.3f})};
+  for (const Profile& p : fams)
+    for (float R : {0.3f, 0.8f, 2.5f, 5.0f, 11.9f, 12.1f, 31.9f, -47.9f, 48.1f, 80.0f}) {
+      Lens l = test_lens(p, p, 7, 0.3f);
+      bt::Frame f = light_frame(w, h, cam, 100, 100, R, 1.0f);
+      auto img = bt::render(f, cam, l, false);
+      EXPECT_NEAR(sum_channel(img, 0), 1.0, 1e-3) << family_name(p.family) << " R " << R;
+    }
+}
+
+// A near sprite is the point mirror of the far sprite of the same size: with
+// an odd blade count the two differ, and mirrored they agree to float rounding.
+TEST(PointLight, NearIsPointMirrorOfFar) {
+  const int w = 81, h = 81, c = 40;
+  Camera cam = bt::artist_camera();
+  Lens l = test_lens(Profile::ramp_up(0.7f), Profile::ramp_up(0.7f), 5, 0.0f);
+  l.rotation_deg = 90;
+  for (float R : {4.0f, 15.0f}) {
+    auto far = bt::render(light_frame(w, h, cam, c, c, R, 1.0f), cam, l, false);
+    auto near = bt::render(light_frame(w, h, cam, c, c, -R, 1.0f), cam, l, false);
+    double asym = 0, diff = 0, peak = 0;
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) {
+        float a = far[4 * (y * w + x)], m = near[4 * ((2 * c - y) * w + (2 * c - x))];
+        float unmirrored = near[4 * (y * w + x)];
+        diff = std::max(diff, (double)std::fabs(a - m));
+        asym = std::max(asym, (double)std::fabs(a - unmirrored));
+        peak = std::max(peak, (double)a);
+      }
+    // float rounding of the two normalisation sums (10^2..10^3 terms in another order)
+    EXPECT_LT(diff, 1e-4 * peak) << "R " << R << " peak " << peak;
+    EXPECT_GT(asym, 0.2 * peak) << "a pentagon is not point-symmetric, R " << R;
+  }
+}
+
+namespace {
+// A textured pass: checker colours, a depth ramp across the frame with a
+// foreground block and a few HDR highlights.
+bt::Frame textured(int w, int h, const Camera& cam) {
+  bt::Frame f(w, h, 1.0f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      bool ch = ((x / 8) + (y / 8)) % 2;
+      float z = (float)(0.8 + 6.0 * x / w);
+      float r = ch ? 0.8f : 0.1f, g = ch ? 0.5f : 0.2f, b = (float)y / h;
+      if (x > w / 3 && x < w / 2 && y > h / 4 && y < h / 2) { z = 1.0f; r = 0.9f; g = 0.1f; b = 0.1f; }
+      f.set(x, y, r, g, b, z);
+    }
+  for (int k = 0; k < 6; ++k) f.set(15 + 29 * k, 20 + 13 * k, 50.0f, 40.0f, 20.0f, (float)(0.9 + k));
+  return f;
+}
+}  // namespace
+
+// Both paths evaluate the same shared header; with contraction off on both
+// sides the images agree to a few float ulps: |a - b| <= 2e-6 (|a| + 1e-3).
+TEST(CpuVsOpenCL, SameImageWithinTolerance) {
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 40;
+  Lens l = test_lens(Profile::gaussian(0.5f), Profile::rim(1.5f, 0.2f), 7, 0.4f);
+  std::vector<bt::Frame> frames = {light_frame(160, 120, cam, 50, 40, 20.0f, 100.0f),
+                                   light_frame(160, 120, cam, 120, 90, -9.0f, 100.0f),
+                                   light_frame(160, 120, cam, 80, 60, 1.2f, 100.0f), textured(192, 128, cam)};
+  for (size_t i = 0; i < frames.size(); ++i) {
+    auto a = bt::render(frames[i], cam, l, false);
+    auto b = bt::render(frames[i], cam, l, true);
+    ASSERT_EQ(a.size(), b.size());
+    double worst = 0;
+    size_t bad = 0;
+    for (size_t k = 0; k < a.size(); ++k) {
+      double d = std::fabs(a[k] - b[k]), lim = 2e-6 * (std::fabs(a[k]) + 1e-3);
+      worst = std::max(worst, d / (std::fabs(a[k]) + 1e-3));
+      if (d > lim) ++bad;
+    }
+    EXPECT_EQ(bad, 0u) << "frame " << i << " worst relative difference " << worst;
+  }
+}
+
+TEST(Determinism, RepeatedRendersAreBitIdentical) {
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 30;
+  Lens l = preset("vintage");
+  bt::Frame f = textured(128, 96, cam);
+  for (bool cl : {false, true}) {
+    auto a = bt::render(f, cam, l, cl);
+    auto b = bt::render(f, cam, l, cl);
+    EXPECT_EQ(0, std::memcmp(a.data(), b.data(), a.size() * sizeof(float))) << (cl ? "opencl" : "cpu");
+  }
+}
+
+// A sharp foreground square over a bright blurred background: the halo of
+// background light over the foreground, measured 2..6 px inside its edge.
+TEST(Occlusion, BlurredBackgroundDoesNotBleedOverSharpForeground) {
+  const int w = 160, h = 160;
+  Camera cam = bt::artist_camera();
+  float zbg = (float)bt::depth_for_radius(cam, 12.0, w);
+  bt::Frame f(w, h, zbg, 4.0f, 4.0f, 4.0f);
+  for (int y = 50; y < 110; ++y)
+    for (int x = 50; x < 110; ++x) f.set(x, y, 0.1f, 0.1f, 0.1f, 2.0f);
+  auto halo = [&](const std::vector<float>& img) {
+    double s = 0;
+    int n = 0;
+    for (int y = 52; y < 108; ++y)
+      for (int x = 52; x < 108; ++x) {
+        int d = std::min(std::min(x - 50, 109 - x), std::min(y - 50, 109 - y));
+        if (d < 2 || d > 6) continue;
+        s += img[4 * (y * w + x)] - 0.1;
+        ++n;
+      }
+    return s / n;
+  };
+  RenderStats st;
+  double layered = halo(bt::render(f, cam, Lens(), false, 16, &st));
+  double single = halo(bt::render(f, cam, Lens(), false, 1));
+  std::printf("halo over the sharp foreground (2..6 px inside): layered %.3g, single layer %.3g (bg 4.0)\n",
+              layered, single);
+  EXPECT_EQ(st.layers, 2);
+  EXPECT_GT(single, 0.3);            // the plain sum bleeds: a real halo
+  EXPECT_LT(std::fabs(layered), 1e-4);  // layered: none left 2 px inside
+}
+
+TEST(Layers, CountFollowsDepthClusters) {
+  std::vector<unsigned char> valid(1000, 1);
+  std::vector<float> R(1000);
+  for (int i = 0; i < 1000; ++i) R[i] = i < 500 ? 0.0f : 12.0f;  // two depths
+  EXPECT_EQ(plan_layers(R, valid, 16).count(), 2);
+  for (int i = 0; i < 1000; ++i) R[i] = (i % 3 == 0) ? -20.0f : (i % 3 == 1 ? 0.2f : 30.0f);
+  EXPECT_EQ(plan_layers(R, valid, 16).count(), 3);
+  for (int i = 0; i < 1000; ++i) R[i] = -40.0f + 100.0f * i / 1000;  // a continuous ramp
+  LayerPlan ramp = plan_layers(R, valid, 16);
+  EXPECT_GT(ramp.count(), 6);
+  EXPECT_LE(ramp.count(), 16);
+  for (int i = 1; i < 1000; ++i) EXPECT_LE(ramp.layer_of(R[i - 1]), ramp.layer_of(R[i]));  // front to back
+  EXPECT_EQ(plan_layers(R, valid, 1).count(), 1);
+}
