@@ -1,10 +1,31 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 set(TEST_SOURCES test_lens.cpp test_splat.cpp test_io.cpp)
+if(TARGET bokeh_trace)
+  list(APPEND TEST_SOURCES test_trace.cpp)
+endif()
 add_executable(bokeh_tests ${TEST_SOURCES} test_util.cpp)
 target_link_libraries(bokeh_tests PRIVATE bokeh_core GTest::gtest GTest::gtest_main)
+if(TARGET bokeh_trace)
+  target_link_libraries(bokeh_tests PRIVATE bokeh_trace)
+endif()
 target_compile_definitions(bokeh_tests PRIVATE BOKEH_EXE="$<TARGET_FILE:bokeh>"
                                                BOKEH_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 add_dependencies(bokeh_tests bokeh)
 gtest_discover_tests(bokeh_tests DISCOVERY_TIMEOUT 60 PROPERTIES ENVIRONMENT "POCL_CACHE_DIR=${CMAKE_BINARY_DIR}/pocl-cache")
 add_test(NAME kernels_compile COMMAND bokeh_clcheck --require)
+
+# Cross-check of `bokeh trace` against Mitsuba 3 (tests/mitsuba_check.py).
+# Runs with .venv/bin/python (scripts/deps.sh installs mitsuba there); without
+# mitsuba it exits 77 and CTest reports it skipped, except with CI=true, where
+# it fails.  `ctest -LE mitsuba` leaves it out.
+if(TARGET bokeh_trace)
+  if(EXISTS ${CMAKE_SOURCE_DIR}/.venv/bin/python)
+    set(BOKEH_MITSUBA_PYTHON ${CMAKE_SOURCE_DIR}/.venv/bin/python)
+  else()
+    find_program(BOKEH_MITSUBA_PYTHON NAMES python3 python)
+  endif()
+  add_test(NAME mitsuba_crosscheck
+           COMMAND ${BOKEH_MITSUBA_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/mitsuba_check.py --bokeh $<TARGET_FILE:bokeh>)
+  set_tests_properties(mitsuba_crosscheck PROPERTIES LABELS "mitsuba" SKIP_RETURN_CODE 77 TIMEOUT 120)
+endif()
