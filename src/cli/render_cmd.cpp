@@ -55,7 +55,7 @@ int cmd_render(int argc, char** argv) {
       {"--device", "", "NAME", "OpenCL device (substring of platform/device name)"},
       {"--threads", "", "N", "CPU path threads (default: all cores)"},
       {"--layers", "", "N", "most depth layers (default 16; 1 = a plain sum, no occlusion)"},
-      {"--half", "", "", "write half-float channels"},
+      {"--half", "", "", "write the defocused colour as half float (pass-through channels keep their type)"},
       {"--compression", "", "NAME", "EXR compression (default zip)"},
       {"--drop-channels", "", "", "write only the defocused RGBA (default: pass other channels through)"},
       {"--no-camera-from-file", "", "", "ignore bokeh:* camera and lens attributes in the input header"},
@@ -173,7 +173,7 @@ int cmd_render(int argc, char** argv) {
   std::vector<float> out = render_frame(fi, cam, lens, opt, &st);
   if (st.invalid_color)
     log_warn(in_path + ": " + std::to_string(st.invalid_color) +
-             " pixels with NaN or Inf colour; they are not spread (their neighbours fill them)");
+             " pixels with NaN or Inf colour; replaced by the mean of their valid neighbours before the blur");
   if (st.clamped)
     log_warn(std::to_string(st.clamped) + " pixels had a blur radius beyond --max-radius " +
              std::to_string((int)cam.max_radius) + " px and were clamped");
@@ -184,6 +184,7 @@ int cmd_render(int argc, char** argv) {
   std::string pre = pass.color_names[0].substr(0, pass.color_names[0].size() - 1);
   for (int c = 0; c < 4; ++c) {
     chans[c].name = !pass.color_names[c].empty() ? pass.color_names[c] : pre + def[c];
+    chans[c].half = args.has("--half");
     chans[c].data.resize((size_t)pass.width * pass.height);
     for (size_t i = 0; i < chans[c].data.size(); ++i) chans[c].data[i] = out[i * 4 + c];
   }
@@ -193,12 +194,11 @@ int cmd_render(int argc, char** argv) {
       ReadOptions r2 = ro;
       r2.keep_extra = false;
       RenderPass raw = read_pass(in_path, r2);
-      chans.push_back({pass.depth_name, std::move(raw.depth), false});
+      chans.push_back({pass.depth_name, std::move(raw.depth), pass.depth_half});
     }
     for (auto& e : pass.extra) chans.push_back(e);
   }
   WriteOptions wo;
-  wo.half = args.has("--half");
   wo.compression = args.get("--compression", "zip");
   wo.source = &pass;
   wo.attributes[attr::kVersion] = BOKEH_VERSION;

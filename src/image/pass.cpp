@@ -247,6 +247,7 @@ RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
     rp.depth_source = path;
   }
   rp.depth_name = dref->name;
+  rp.depth_half = dref->half;
 
   // read every part we need once
   std::map<int, std::vector<float>> cache;
@@ -355,9 +356,14 @@ void commit(const std::string& tmp, const std::string& path) {
 void write_exr_atomic(const std::string& path, int width, int height, const std::vector<Channel>& channels,
                       const WriteOptions& opt) {
   const int nch = (int)channels.size();
-  OIIO::ImageSpec spec(width, height, nch, opt.half ? OIIO::TypeDesc::HALF : OIIO::TypeDesc::FLOAT);
+  // each channel in its own format: Channel::half (the caller decides)
+  bool any_half = false, all_half = true;
+  for (auto& c : channels) { any_half |= c.half || opt.half; all_half &= c.half || opt.half; }
+  OIIO::ImageSpec spec(width, height, nch, all_half ? OIIO::TypeDesc::HALF : OIIO::TypeDesc::FLOAT);
   spec.channelnames.clear();
   for (auto& c : channels) spec.channelnames.push_back(c.name);
+  if (any_half && !all_half)
+    for (auto& c : channels) spec.channelformats.push_back(c.half || opt.half ? OIIO::TypeDesc::HALF : OIIO::TypeDesc::FLOAT);
   spec.alpha_channel = -1;
   spec.z_channel = -1;
   for (int i = 0; i < nch; ++i) {

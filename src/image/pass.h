@@ -29,6 +29,7 @@ struct RenderPass {
   std::string color_names[4];           // as found in the file
   std::vector<float> depth;             // raw depth as stored
   std::string depth_name;
+  bool depth_half = false;              // stored as half
   std::string depth_source;             // file the depth came from
   std::vector<Channel> extra;           // every other channel, for pass-through
   std::map<std::string, std::string> attributes;  // string-typed header attributes (for camera-from-file)
@@ -69,7 +70,7 @@ DepthStats convert_depth(std::vector<float>& depth, int width, int height, int x
                          double fx_px);
 
 struct WriteOptions {
-  bool half = false;
+  bool half = false;  // every channel as half; otherwise each Channel::half decides
   std::string compression = "zip";
   std::map<std::string, std::string> attributes;  // our own attributes, e.g. "bokeh:lens"
   const RenderPass* source = nullptr;             // windows and metadata to carry over

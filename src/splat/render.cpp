@@ -120,6 +120,30 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
     R[p] = (float)r;
     if (ok) st.max_radius = std::max(st.max_radius, (double)std::fabs(R[p]));
   }
+  // NaN / Inf colour: take the mean of the valid pixels around (growing
+  // windows up to 8 px), so nothing spreads as a black square; none found:
+  // transparent black.
+  std::vector<float> fixed;
+  if (st.invalid_color) {
+    fixed.assign(in.rgba, in.rgba + 4 * n);
+    for (size_t p = 0; p < n; ++p) {
+      if (valid[p]) continue;
+      int x = (int)(p % P.w), y = (int)(p / P.w);
+      float acc[4] = {0, 0, 0, 0};
+      int cnt = 0;
+      for (int r = 1; r <= 8 && cnt == 0; ++r)
+        for (int j = std::max(0, y - r); j <= std::min(P.h - 1, y + r); ++j)
+          for (int i = std::max(0, x - r); i <= std::min(P.w - 1, x + r); ++i) {
+            size_t q = (size_t)j * P.w + i;
+            if (!valid[q]) continue;
+            for (int k = 0; k < 4; ++k) acc[k] += in.rgba[4 * q + k];
+            ++cnt;
+          }
+      for (int k = 0; k < 4; ++k) fixed[4 * p + k] = cnt ? acc[k] / cnt : 0.f;
+    }
+    std::fill(valid.begin(), valid.end(), 1);
+  }
+  const float* rgba = fixed.empty() ? in.rgba : fixed.data();
   LayerPlan plan = plan_layers(R, valid, std::min(max_layers, BK_MAX_LAYERS));
   P.nlayers = plan.count();
   st.layers = P.nlayers;
@@ -140,8 +164,8 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
     for (int gx = 0; gx < P.pw; ++gx) {
       int x = std::clamp(gx - pad, 0, P.w - 1), y = std::clamp(gy - pad, 0, P.h - 1);
       size_t s = (size_t)y * P.w + x, p = (size_t)gy * P.pw + gx;
-      const float* c = in.rgba + 4 * s;
-      for (int k = 0; k < 4; ++k) P.col[4 * p + k] = valid[s] ? c[k] : 0.f;
+      const float* c = rgba + 4 * s;
+      for (int k = 0; k < 4; ++k) P.col[4 * p + k] = c[k];
       float ex, ey;
       // film position of the particle itself (outside the frame for the padding)
       float sq = bk_film_squeeze(P.L.data(), gx - pad + 0.5f, gy - pad + 0.5f, &ex, &ey);
