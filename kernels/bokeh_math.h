@@ -190,7 +190,7 @@ BK_FN float bk_sprite_density(BK_CONST const float* L, float dx, float dy,
 
 /* Sub-samples per axis used for small sprites: below this radius a pixel's
  * weight is the mean over a grid inside it, so tiny sprites vary smoothly. */
-#define BK_SS_RADIUS 3.0f
+#define BK_SS_RADIUS 2.0f
 #define BK_SS_N 4
 
 /* Unnormalised weight of the pixel at camera offset (dx, dy) from the sprite
@@ -218,8 +218,13 @@ BK_FN float bk_pixel_weight(BK_CONST const float* L, float dx, float dy,
                             float R, float s, float ex, float ey) {
   BK_CONST const float* P = L + (R > 0.0f ? BK_L_FAR : BK_L_NEAR);
   float aR = bk_fabs(R);
+  /* beyond the outline's reach (the aperture lies inside the circle of radius
+   * |R|, the edge ramp adds half a pixel, a sub-sample sits up to 0.53 px off) */
+  float d2 = dx * dx + dy * dy, lim = aR + 1.1f;
+  if (d2 > lim * lim) return 0.0f;
   if (aR >= BK_SS_RADIUS) return bk_pixel_weight1(L, P, dx, dy, R, s, ex, ey, 1.0f);
-  if (aR < 1.0e-4f) return (dx == 0.0f && dy == 0.0f) ? 1.0f : 0.0f;
+  /* a sprite inside its own pixel: the box-filtered sprite is that pixel */
+  if (aR <= 0.5f) return (dx == 0.0f && dy == 0.0f) ? 1.0f : 0.0f;
   float acc = 0.0f;
   const float h = 1.0f / (float)BK_SS_N;
   for (int j = 0; j < BK_SS_N; ++j)

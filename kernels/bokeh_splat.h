@@ -38,7 +38,7 @@
 /* Normalisation of one particle: 1 / sum of pixel weights over the footprint. */
 BK_FN float bk_particle_norm(BK_CONST const float* L, float R, float s, float ex, float ey) {
   float aR = bk_fabs(R);
-  if (aR < 1.0e-4f) return 1.0f;
+  if (aR <= 0.5f) return -1.0f; /* a point: its own pixel (bk_pixel_weight) */
   if (aR >= BK_NORM_EXACT_RADIUS) {
     BK_CONST const float* P = L + (R > 0.0f ? BK_L_FAR : BK_L_NEAR);
     return P[BK_P_NORM] / (R * R * s);

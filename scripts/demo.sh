@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Sets everything up on a fresh Debian 12 machine (as root), builds, and
+# renders the bundled sample: out/demo.exr and its preview out/demo.png.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+bash scripts/deps.sh
+bash scripts/build.sh
+mkdir -p out
+# the sample pass carries its camera and lens in its header (written by bokeh trace);
+# the flags below refocus it and pick another lens
+./build/bokeh render samples/passes/composition.exr -o out/demo.exr --preview out/demo.png --runstats
+./build/bokeh render samples/passes/composition.exr -o out/demo_refocus.exr --preview out/demo_refocus.png \
+  --focus-distance 6 --f-stop 1.4 --preset mirror
+echo "demo: wrote out/demo.exr + out/demo.png (the camera and lens in the pass's header: vintage, f/1.4, focus 2 m)"
+echo "      and out/demo_refocus.exr + .png (refocused to 6 m through a mirror lens)"
