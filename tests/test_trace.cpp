@@ -9,6 +9,7 @@
 // sample variance (TraceOptions::variance), never guessed.
 #include <gtest/gtest.h>
 
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
@@ -398,6 +399,33 @@ TEST(LensSampler, DensityIsTheMixtureAndIntegratesToOne) {
   // E[p_X / g] = 1 for each profile (Monte Carlo, weights bounded by 2: 5 sigma ~ 0.01)
   EXPECT_NEAR(sum_w_far / n, 1.0, 0.01);
   EXPECT_NEAR(sum_w_near / n, 1.0, 0.01);
+}
+
+// ---- stratified samples ----
+
+TEST(Sampling, ScrambledSobolPrefixesAreNets) {
+  // every power-of-two prefix: one point per 1/N interval in each dimension,
+  // and dimensions 0-1 (the lens) a (0,m,2)-net: one point in every
+  // elementary box of area 1/N
+  for (uint64_t key : {1ull, 77ull, 123456789ull}) {
+    Sobol4 sob(key);
+    for (int m = 1; m <= 8; ++m) {
+      const int N = 1 << m;
+      std::vector<std::array<double, 4>> pts(N);
+      for (int i = 0; i < N; ++i) sob.sample((uint32_t)i, pts[i].data());
+      for (int d = 0; d < 4; ++d) {
+        std::vector<int> c(N, 0);
+        for (auto& p : pts) c[(int)(p[d] * N)]++;
+        for (int k = 0; k < N; ++k) ASSERT_EQ(c[k], 1) << "key " << key << " m " << m << " dim " << d;
+      }
+      for (int a = 0; a <= m; ++a) {
+        const int nx = 1 << a, ny = 1 << (m - a);
+        std::vector<int> c(N, 0);
+        for (auto& p : pts) c[(int)(p[0] * nx) * ny + (int)(p[1] * ny)]++;
+        for (int k = 0; k < N; ++k) ASSERT_EQ(c[k], 1) << "key " << key << " m " << m << " box " << nx << "x" << ny;
+      }
+    }
+  }
 }
 
 // ---- the pinhole pass ----

@@ -101,10 +101,10 @@ LensSample LensSampler::sample(double xi1, double xi2) const {
   s.uy = rho * re * sn;
   // density on the plane: (c_k / tmass) (d_j rho / rmass) / (rho r_edge^2)
   s.pdf = (tval_[k] / tmass_) * (rval_[j] / rmass_) / (re * re);
-  // rho as the shared maths sees this point (the sample lies inside the
-  // aperture by construction; rounding must not push it out)
-  float rh = bk_aperture_rho(L_.data(), (float)s.ux, (float)s.uy);
-  s.rho = rh < 1.0f ? rh : 1.0f;
+  // u was built on the outline bk_aperture_rho gives for this direction, so
+  // bk_aperture_rho(u) is rho up to rounding; the sampled value also stays
+  // inside [0, 1] exactly
+  s.rho = (float)rho;
   return s;
 }
 

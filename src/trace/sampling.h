@@ -67,26 +67,74 @@ inline uint32_t nested_uniform_scramble(uint32_t x, uint32_t seed) {
   return reverse_bits32(owen_permute_reversed(reverse_bits32(x), seed));
 }
 
-// The first two Sobol dimensions: van der Corput and its (0,2) partner.
-inline uint32_t sobol_dim0(uint32_t i) { return reverse_bits32(i); }
-inline uint32_t sobol_dim1(uint32_t i) {
-  uint32_t r = 0;
-  for (uint32_t v = 1u << 31; i; i >>= 1, v ^= v >> 1)
-    if (i & 1u) r ^= v;
-  return r;
-}
+// Sobol direction numbers, 32 bits: dimension 0 is van der Corput (the
+// identity matrix), 1 its (0,2) partner (s = 1, a = 0, m = {1}), 2 and 3 from
+// Joe and Kuo's table (s = 2, a = 1, m = {1, 3}; s = 3, a = 1, m = {1, 3, 1}).
+// Stored bit-reversed, so that the XOR of the columns for the bits of an index
+// is the bit-reversed sample, the form the Owen scramble works in.
+struct SobolMatrices {
+  uint32_t rv[4][32];
+  SobolMatrices() {
+    uint32_t v[4][32];
+    for (int k = 0; k < 32; ++k) v[0][k] = 1u << (31 - k);
+    v[1][0] = 1u << 31;
+    for (int k = 1; k < 32; ++k) v[1][k] = v[1][k - 1] ^ (v[1][k - 1] >> 1);
+    v[2][0] = 1u << 31;
+    v[2][1] = 3u << 30;
+    for (int k = 2; k < 32; ++k) v[2][k] = v[2][k - 1] ^ v[2][k - 2] ^ (v[2][k - 2] >> 2);
+    v[3][0] = 1u << 31;
+    v[3][1] = 3u << 30;
+    v[3][2] = 1u << 29;
+    for (int k = 3; k < 32; ++k) v[3][k] = v[3][k - 2] ^ v[3][k - 3] ^ (v[3][k - 3] >> 3);
+    for (int d = 0; d < 4; ++d)
+      for (int k = 0; k < 32; ++k) rv[d][k] = reverse_bits32(v[d][k]);
+    // byte tables: the XOR of the columns for each byte of the index
+    for (int d = 0; d < 4; ++d)
+      for (int b = 0; b < 4; ++b)
+        for (int x = 0; x < 256; ++x) {
+          uint32_t r = 0;
+          for (int k = 0; k < 8; ++k)
+            if (x & (1 << k)) r ^= rv[d][8 * b + k];
+          tab[d][b][x] = r;
+        }
+  }
+  // Sobol sample i in dimension d, bit-reversed (shuffled indices use all 32 bits).
+  uint32_t reversed(uint32_t i, int d) const {
+    return tab[d][0][i & 255u] ^ tab[d][1][(i >> 8) & 255u] ^ tab[d][2][(i >> 16) & 255u] ^ tab[d][3][i >> 24];
+  }
+  uint32_t tab[4][4][256];
+  uint32_t sample(uint32_t i, int d) const { return reverse_bits32(reversed(i, d)); }
+  static const SobolMatrices& get() {
+    static const SobolMatrices m;
+    return m;
+  }
+};
 
-// Sample i of a shuffled, Owen-scrambled 2D Sobol sequence for one key.  Any
-// prefix is stratified (a power-of-two prefix is a (0,m,2)-net), and every
-// sample is uniform on [0,1)^2 on its own, so estimators stay unbiased.
-inline void sobol2d(uint32_t i, uint64_t key, double* x, double* y) {
-  uint32_t k0 = (uint32_t)key, k1 = (uint32_t)(key >> 32);
-  uint32_t j = nested_uniform_scramble(i, k0 ^ 0x68bc21ebu);
-  uint32_t a = nested_uniform_scramble(sobol_dim0(j), k1);
-  uint32_t b = nested_uniform_scramble(sobol_dim1(j), (uint32_t)splitmix64(key));
-  // keep 24 bits and centre them: stays strictly inside [0, 1)
-  *x = ((a >> 8) + 0.5) * (1.0 / 16777216.0);
-  *y = ((b >> 8) + 0.5) * (1.0 / 16777216.0);
-}
+// A shuffled, Owen-scrambled 4D Sobol sequence for one key (one pixel): one
+// index shuffle shared by the dimensions, an independent nested uniform
+// scramble for each.  Any prefix is stratified in 4D (dimensions 0-1 form a
+// (0,2)-sequence), and every sample is uniform on [0,1)^4 on its own, so
+// estimators stay unbiased.
+class Sobol4 {
+ public:
+  explicit Sobol4(uint64_t key) : m_(SobolMatrices::get()) {
+    shuffle_ = (uint32_t)splitmix64(key ^ 0x68bc21eb5a3f9d27ull);
+    for (int d = 0; d < 4; ++d) seed_[d] = (uint32_t)splitmix64(key + 0x9E3779B97F4A7C15ull * (d + 1));
+  }
+  void sample(uint32_t i, double out[4]) const {
+    // shuffled index j = nested_uniform_scramble(i)
+    const uint32_t j = reverse_bits32(owen_permute_reversed(reverse_bits32(i), shuffle_));
+    for (int d = 0; d < 4; ++d) {
+      // the dimension-0 sample reversed is j itself
+      uint32_t r = d == 0 ? j : m_.reversed(j, d);
+      uint32_t x = reverse_bits32(owen_permute_reversed(r, seed_[d]));
+      out[d] = ((x >> 8) + 0.5) * (1.0 / 16777216.0);  // 24 bits, centred: strictly inside [0, 1)
+    }
+  }
+
+ private:
+  const SobolMatrices& m_;
+  uint32_t shuffle_, seed_[4];
+};
 
 }  // namespace bokeh::trace

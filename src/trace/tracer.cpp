@@ -166,14 +166,19 @@ ReferenceImage render_reference(const Scene& scene, const TraceOptions& opt, Tra
     for (int x = 0; x < im.width; ++x) {
       const size_t p = (size_t)y * im.width + x;
       Pcg32 rng(pixel_key(opt.seed, p, 1));
-      const uint64_t key_lens = pixel_key(opt.seed, p, 2), key_film = pixel_key(opt.seed, p, 3);
+      const Sobol4 sobol(pixel_key(opt.seed, p, 2));
       double sum[4] = {0, 0, 0, 0}, sq[4] = {0, 0, 0, 0};
       for (int s = 0; s < N; ++s) {
         // film position inside the pixel and a point of the lens's primary sample space
         double jx, jy, xi1, xi2;
         if (opt.stratified) {
-          sobol2d((uint32_t)s, key_film, &jx, &jy);
-          sobol2d((uint32_t)s, key_lens, &xi1, &xi2);
+          // one 4D point: lens (the dimensions that matter most) first
+          double q[4];
+          sobol.sample((uint32_t)s, q);
+          xi1 = q[0];
+          xi2 = q[1];
+          jx = q[2];
+          jy = q[3];
         } else {
           jx = rng.uniform();
           jy = rng.uniform();
