@@ -82,7 +82,20 @@
 #define BK_L_NORMALS 8     /* 2 * BK_MAX_BLADES blade normals (camera)     */
 #define BK_L_FAR (BK_L_NORMALS + 2 * BK_MAX_BLADES)
 #define BK_L_NEAR (BK_L_FAR + BK_P_SIZE)
-#define BK_L_SIZE (BK_L_NEAR + BK_P_SIZE)
+/* the span path (bokeh_splat.h): the aperture outline as a convex polygon in
+ * camera coordinates on the unit aperture, and each profile as nested flat
+ * rings (radius, amplitude) whose staircase keeps each ring's energy */
+#define BK_MAX_OUTLINE 96
+#define BK_MAX_RINGS 24
+#define BK_L_NOUT (BK_L_NEAR + BK_P_SIZE)
+#define BK_L_OUT (BK_L_NOUT + 1)
+#define BK_R_COUNT 0
+#define BK_R_RHO 1
+#define BK_R_AMP (1 + BK_MAX_RINGS)
+#define BK_R_SIZE (1 + 2 * BK_MAX_RINGS)
+#define BK_L_RFAR (BK_L_OUT + 2 * BK_MAX_OUTLINE)
+#define BK_L_RNEAR (BK_L_RFAR + BK_R_SIZE)
+#define BK_L_SIZE (BK_L_RNEAR + BK_R_SIZE)
 
 /* Signed CoC diameter on the sensor in mm (model.md section 1).
  * f focal length, A aperture diameter, S focus distance, z depth, all mm.

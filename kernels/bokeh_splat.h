@@ -62,6 +62,7 @@ BK_FN void bk_composite(const float* acc, int nlayers, float* out) {
     /* where sprites of one layer overlap to more than full coverage, take their mean */
     float k = A > 1.0f ? 1.0f / A : 1.0f;
     float al = A * k;
+    al = al < 0.0f ? 0.0f : al; /* rounding in the row sums */
     o0 += T * a[0] * k;
     o1 += T * a[1] * k;
     o2 += T * a[2] * k;
@@ -74,66 +75,235 @@ BK_FN void bk_composite(const float* acc, int nlayers, float* out) {
   out[3] = o3;
 }
 
-/* One output pixel (ox, oy) of the frame.  Particles live on a grid of pw x ph
- * (the frame padded by `pad` on each side); bmax holds the largest footprint
- * half-size of each BK_BLOCK x BK_BLOCK particle block, nbx blocks per row;
- * rmax is the largest footprint overall. */
-BK_FN void bk_gather_pixel(BK_CONST const float* L, BK_GLOBAL const float* col,
-                           BK_GLOBAL const float* geo, BK_GLOBAL const float* nrm,
-                           BK_GLOBAL const int* lay, BK_GLOBAL const float* bmax,
-                           int pw, int ph, int pad, int nbx, int nby, int rmax, int nlayers,
-                           int ox, int oy, float* out) {
-  float acc[4 * BK_MAX_LAYERS];
-  for (int i = 0; i < 4 * BK_MAX_LAYERS; ++i) acc[i] = 0.0f;
-  /* this pixel on the particle grid */
-  int gxp = ox + pad, gyp = oy + pad;
-  /* the tile of this pixel: culling per tile keeps the loops uniform in a work-group */
-  int tx0 = (ox / BK_TILE) * BK_TILE + pad, ty0 = (oy / BK_TILE) * BK_TILE + pad;
-  int tx1 = tx0 + BK_TILE - 1, ty1 = ty0 + BK_TILE - 1;
-  int bx0 = tx0 - rmax < 0 ? 0 : (tx0 - rmax) / BK_BLOCK;
-  int by0 = ty0 - rmax < 0 ? 0 : (ty0 - rmax) / BK_BLOCK;
-  int bx1 = (tx1 + rmax) / BK_BLOCK, by1 = (ty1 + rmax) / BK_BLOCK;
-  if (bx1 > nbx - 1) bx1 = nbx - 1;
-  if (by1 > nby - 1) by1 = nby - 1;
-  for (int by = by0; by <= by1; ++by) {
-    for (int bx = bx0; bx <= bx1; ++bx) {
-      int reach = (int)bmax[by * nbx + bx];
-      /* distance from this pixel to the block, per axis */
-      int px0 = bx * BK_BLOCK, py0 = by * BK_BLOCK;
-      int gx = gxp < px0 ? px0 - gxp : (gxp > px0 + BK_BLOCK - 1 ? gxp - px0 - BK_BLOCK + 1 : 0);
-      int gy = gyp < py0 ? py0 - gyp : (gyp > py0 + BK_BLOCK - 1 ? gyp - py0 - BK_BLOCK + 1 : 0);
-      if (gx > reach || gy > reach) continue;
-      int jend = py0 + BK_BLOCK < ph ? py0 + BK_BLOCK : ph;
-      int iend = px0 + BK_BLOCK < pw ? px0 + BK_BLOCK : pw;
-      for (int iy = py0; iy < jend; ++iy) {
-        for (int ix = px0; ix < iend; ++ix) {
-          int p = iy * pw + ix;
-          float n = nrm[p];
-          if (n == 0.0f) continue;
-          float R = geo[4 * p];
-          int h = bk_footprint(R);
-          int dxi = gxp - ix, dyi = gyp - iy;
-          if (dxi > h || dxi < -h || dyi > h || dyi < -h) continue;
-          float w;
-          if (n < 0.0f) { /* a point */
-            if (dxi != 0 || dyi != 0) continue;
-            w = 1.0f;
-          } else {
-            /* image rows go down, camera y goes up */
-            w = n * bk_pixel_weight(L, (float)dxi, (float)(-dyi), R, geo[4 * p + 1],
-                                    geo[4 * p + 2], geo[4 * p + 3]);
+/* ---------------------------------------------------------------------------
+ * Stripe renderer.  An output stripe of `sh` rows is owned by one work-item
+ * (one CPU task), so no atomics are needed and the result is deterministic.
+ * Every particle whose footprint meets the stripe adds its sprite, row by
+ * row, into a per-layer difference buffer D (row length width + 1, 4
+ * channels); a prefix sum along each row then gives the layer's colour and
+ * coverage, and the layers composite front to back.
+ *
+ * A sprite is added one of two ways:
+ *   direct: every pixel's weight from bk_pixel_weight (exact; sprites below
+ *           `span_radius`, and all of them on the exact path);
+ *   spans:  the outline as a convex polygon, the profile as nested flat rings
+ *           (Lens block BK_L_OUT / BK_L_R*); each ring cuts each sub-row in a
+ *           span whose two ends get fractional coverage, four writes per span.
+ *           Cost O(R * rings) instead of O(R^2).
+ * -------------------------------------------------------------------------*/
+
+#define BK_SUBROWS 2
+
+/* Adds value v over the continuous span [a, b] of a difference row (pixel i
+ * covers [i - 0.5, i + 0.5]); coverage at the two ends is fractional. */
+BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, const float* c, float v) {
+  if (a < -0.5f) a = -0.5f;
+  if (b > (float)width - 0.5f) b = (float)width - 0.5f;
+  if (!(b > a)) return;
+  /* a, b >= -0.5 here, so truncation is floor */
+  int il = (int)(a + 0.5f), ir = (int)(b + 0.5f);
+  if (ir > width - 1) ir = width - 1;
+  float w0, w1, w2, w3; /* added at il, il + 1, ir, ir + 1 */
+  if (il == ir) {
+    w0 = (b - a) * v;
+    w1 = 0.0f;
+    w2 = 0.0f;
+    w3 = -w0;
+  } else {
+    float fl = ((float)il + 0.5f - a) * v, fr = (b - ((float)ir - 0.5f)) * v;
+    w0 = fl;
+    w1 = v - fl;
+    w2 = fr - v;
+    w3 = -fr;
+  }
+  BK_GLOBAL float* d0 = D + 4 * il;
+  BK_GLOBAL float* d2 = D + 4 * ir;
+  d0[0] += w0 * c[0]; d0[1] += w0 * c[1]; d0[2] += w0 * c[2]; d0[3] += w0 * c[3];
+  d0[4] += w1 * c[0]; d0[5] += w1 * c[1]; d0[6] += w1 * c[2]; d0[7] += w1 * c[3];
+  d2[0] += w2 * c[0]; d2[1] += w2 * c[1]; d2[2] += w2 * c[2]; d2[3] += w2 * c[3];
+  d2[4] += w3 * c[0]; d2[5] += w3 * c[1]; d2[6] += w3 * c[2]; d2[7] += w3 * c[3];
+}
+
+/* x where a horizontal line y meets one monotone chain of the polygon (from
+ * the top vertex t to the bottom vertex b, stepping dir); *i is the walker. */
+BK_FN float bk_chain_x(const float* px, const float* py, int M, int b, int dir, int* i, float y) {
+  int j = (*i + dir + M) % M;
+  while (*i != b && py[j] < y) {
+    *i = j;
+    j = (j + dir + M) % M;
+  }
+  if (*i == b) return px[b];
+  float y0 = py[*i], y1 = py[j];
+  if (y1 <= y0) return px[j];
+  float t = (y - y0) / (y1 - y0);
+  return px[*i] + t * (px[j] - px[*i]);
+}
+
+/* Span path for one sprite.  Emits sprite rows dy in [dy0, dy1] (image rows
+ * down) into D (D points at row dy0; rows `rstride` floats apart), the sprite
+ * centre at output column cx, colour c (already scaled by the particle's
+ * normalisation).  write = 0 only sums.  Returns the sum of the emitted
+ * weights before clipping to the frame (the sprite's total when all rows are
+ * emitted). */
+BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, float ey,
+                           int dy0, int dy1, BK_GLOBAL float* D, int rstride, int width, int cx,
+                           const float* c, int write) {
+  BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR);
+  int K = (int)rg[BK_R_COUNT];
+  float total = 0.0f;
+  const float hsub = 1.0f / (float)BK_SUBROWS;
+  int M = (int)L[BK_L_NOUT];
+  if (M == 0) {
+    /* a circular aperture: the squeezed sprite is an ellipse, d^T Q d <= (rho R)^2
+     * with Q = I + (1/s^2 - 1) e e^T (d in camera coordinates) */
+    float beta = 1.0f / (s * s) - 1.0f;
+    float q11 = 1.0f + beta * ex * ex, q12 = beta * ex * ey, q22 = 1.0f + beta * ey * ey;
+    float iq11 = 1.0f / q11;
+    for (int k = 0; k < K; ++k) {
+      float rr = rg[BK_R_RHO + k] * R, amp = rg[BK_R_AMP + k] * hsub;
+      if (amp == 0.0f) continue;
+      for (int dy = dy0; dy <= dy1; ++dy) {
+        for (int sr = 0; sr < BK_SUBROWS; ++sr) {
+          float yc = -((float)dy - 0.5f + ((float)sr + 0.5f) * hsub); /* camera y */
+          float disc = q12 * q12 * yc * yc - q11 * (q22 * yc * yc - rr * rr);
+          if (disc <= 0.0f) continue;
+          float sq = bk_sqrt(disc);
+          float xl = (-q12 * yc - sq) * iq11, xr = (-q12 * yc + sq) * iq11;
+          total += (xr - xl) * amp;
+          if (write) bk_span_add(D + (dy - dy0) * rstride, width, (float)cx + xl, (float)cx + xr, c, amp);
+        }
+      }
+    }
+    return total;
+  }
+  float px[BK_MAX_OUTLINE], py[BK_MAX_OUTLINE];
+  int t = 0, b = 0;
+  for (int i = 0; i < M; ++i) {
+    float ux = L[BK_L_OUT + 2 * i], uy = L[BK_L_OUT + 2 * i + 1];
+    float d = (s - 1.0f) * (ux * ex + uy * ey);
+    /* squeeze along e, scale by the signed radius (near = point mirror), y down */
+    px[i] = R * (ux + d * ex);
+    py[i] = -R * (uy + d * ey);
+    if (py[i] < py[t]) t = i;
+    if (py[i] > py[b]) b = i;
+  }
+  for (int k = 0; k < K; ++k) {
+    float rho = rg[BK_R_RHO + k], amp = rg[BK_R_AMP + k] * hsub;
+    if (amp == 0.0f) continue;
+    float inv = 1.0f / rho;
+    int ia = t, ib = t;
+    for (int dy = dy0; dy <= dy1; ++dy) {
+      for (int sr = 0; sr < BK_SUBROWS; ++sr) {
+        float y = ((float)dy - 0.5f + ((float)sr + 0.5f) * hsub) * inv;
+        if (y < py[t] || y > py[b]) continue;
+        float xa = bk_chain_x(px, py, M, b, 1, &ia, y) * rho;
+        float xb = bk_chain_x(px, py, M, b, -1, &ib, y) * rho;
+        float xl = xa < xb ? xa : xb, xr = xa < xb ? xb : xa;
+        total += (xr - xl) * amp;
+        if (write) bk_span_add(D + (dy - dy0) * rstride, width, (float)cx + xl, (float)cx + xr, c, amp);
+      }
+    }
+  }
+  return total;
+}
+
+/* Normalisation of one particle for the path it takes. */
+BK_FN float bk_particle_norm2(BK_CONST const float* L, float R, float s, float ex, float ey,
+                              float span_radius) {
+  if (bk_fabs(R) >= span_radius) {
+    int h = bk_footprint(R);
+    float c[4] = {0.0f, 0.0f, 0.0f, 0.0f};
+    float sum = bk_span_sprite(L, R, s, ex, ey, -h, h, 0, 0, 0, 0, c, 0);
+    return sum > 1.0e-12f ? 1.0f / sum : -1.0f;
+  }
+  return bk_particle_norm(L, R, s, ex, ey);
+}
+
+/* One output stripe: rows [y0, y0 + sh) of the width x height frame.
+ * Particles live on the pw x ph grid (the frame padded by `pad`); rowmax[gy]
+ * is the largest footprint of particle row gy and rmax the largest overall.
+ * D is this stripe's scratch: nlayers * sh * (width + 1) * 4 floats. */
+BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLOBAL const float* geo,
+                     BK_GLOBAL const float* nrm, BK_GLOBAL const int* lay, BK_GLOBAL const int* rowmax,
+                     int pw, int ph, int pad, int width, int height, int nlayers, int rmax,
+                     float span_radius, int y0, int sh, BK_GLOBAL float* D, BK_GLOBAL float* out) {
+  if (y0 + sh > height) sh = height - y0;
+  const int rstride = 4 * (width + 1);
+  const int lstride = sh * rstride;
+  for (int i = 0; i < nlayers * lstride; ++i) D[i] = 0.0f;
+  /* particle rows that can reach the stripe */
+  int g0 = y0 + pad - rmax, g1 = y0 + sh - 1 + pad + rmax;
+  if (g0 < 0) g0 = 0;
+  if (g1 > ph - 1) g1 = ph - 1;
+  for (int gy = g0; gy <= g1; ++gy) {
+    int reach = rowmax[gy];
+    /* sprite rows dy = (output row + pad) - gy that fall in the stripe */
+    int lo = y0 + pad - gy, hi = y0 + sh - 1 + pad - gy;
+    if (lo > reach || hi < -reach) continue;
+    for (int gx = 0; gx < pw; ++gx) {
+      int p = gy * pw + gx;
+      float n = nrm[p];
+      if (n == 0.0f) continue;
+      float R = geo[4 * p];
+      int h = bk_footprint(R);
+      int dy0 = lo > -h ? lo : -h, dy1 = hi < h ? hi : h;
+      if (dy0 > dy1) continue;
+      int cx = gx - pad;
+      if (cx + h < 0 || cx - h > width - 1) continue;
+      BK_GLOBAL float* Dl = D + lay[p] * lstride + (gy + dy0 - pad - y0) * rstride;
+      float c[4] = {col[4 * p], col[4 * p + 1], col[4 * p + 2], col[4 * p + 3]};
+      if (n < 0.0f) { /* a point: its own pixel */
+        if (dy0 <= 0 && dy1 >= 0 && cx >= 0 && cx < width) {
+          BK_GLOBAL float* Dr = Dl + (0 - dy0) * rstride;
+          for (int k = 0; k < 4; ++k) {
+            Dr[4 * cx + k] += c[k];
+            Dr[4 * (cx + 1) + k] -= c[k];
           }
+        }
+        continue;
+      }
+      float s = geo[4 * p + 1], ex = geo[4 * p + 2], ey = geo[4 * p + 3];
+      if (bk_fabs(R) >= span_radius) {
+        for (int k = 0; k < 4; ++k) c[k] *= n;
+        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, cx, c, 1);
+        continue;
+      }
+      int xa = cx - h < 0 ? 0 : cx - h, xb = cx + h > width - 1 ? width - 1 : cx + h;
+      for (int dy = dy0; dy <= dy1; ++dy) {
+        BK_GLOBAL float* Dr = Dl + (dy - dy0) * rstride;
+        for (int x = xa; x <= xb; ++x) {
+          /* image rows go down, camera y goes up */
+          float w = n * bk_pixel_weight(L, (float)(x - cx), (float)(-dy), R, s, ex, ey);
           if (w == 0.0f) continue;
-          float* a = acc + 4 * lay[p];
-          a[0] += w * col[4 * p];
-          a[1] += w * col[4 * p + 1];
-          a[2] += w * col[4 * p + 2];
-          a[3] += w * col[4 * p + 3];
+          for (int k = 0; k < 4; ++k) {
+            Dr[4 * x + k] += w * c[k];
+            Dr[4 * (x + 1) + k] -= w * c[k];
+          }
         }
       }
     }
   }
-  bk_composite(acc, nlayers, out);
+  /* prefix sums along each row, then the front-to-back composite */
+  for (int r = 0; r < sh; ++r) {
+    float acc[4 * BK_MAX_LAYERS];
+    for (int i = 0; i < 4 * nlayers; ++i) acc[i] = 0.0f;
+    for (int x = 0; x < width; ++x) {
+      for (int l = 0; l < nlayers; ++l) {
+        BK_GLOBAL const float* d = D + l * lstride + r * rstride + 4 * x;
+        acc[4 * l] += d[0];
+        acc[4 * l + 1] += d[1];
+        acc[4 * l + 2] += d[2];
+        acc[4 * l + 3] += d[3];
+      }
+      float o[4];
+      bk_composite(acc, nlayers, o);
+      BK_GLOBAL float* op = out + 4 * ((y0 + r) * width + x);
+      op[0] = o[0];
+      op[1] = o[1];
+      op[2] = o[2];
+      op[3] = o[3];
+    }
+  }
 }
 
 #endif /* BOKEH_SPLAT_H */

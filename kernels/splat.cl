@@ -7,27 +7,28 @@
 /* Per-particle normalisation: nrm[i] is 1 for a valid particle on entry (0 for
  * an invalid one, which stays 0). */
 __kernel void bk_norm(__constant const float* L, __global const float* geo,
-                      __global float* nrm, int n) {
+                      __global float* nrm, int n, float span_radius) {
   int i = get_global_id(0);
   if (i >= n) return;
   if (nrm[i] == 0.0f) return;
-  nrm[i] = bk_particle_norm(L, geo[4 * i], geo[4 * i + 1], geo[4 * i + 2], geo[4 * i + 3]);
+  nrm[i] = bk_particle_norm2(L, geo[4 * i], geo[4 * i + 1], geo[4 * i + 2], geo[4 * i + 3], span_radius);
 }
 
-__kernel void bk_gather(__constant const float* L, __global const float* col,
-                        __global const float* geo, __global const float* nrm,
-                        __global const int* lay, __global const float* bmax,
-                        int pw, int ph, int pad, int width, int height, int nbx, int nby,
-                        int rmax, int nlayers, __global float* out) {
-  int ox = get_global_id(0), oy = get_global_id(1);
-  if (ox >= width || oy >= height) return;
-  float o[4];
-  bk_gather_pixel(L, col, geo, nrm, lay, bmax, pw, ph, pad, nbx, nby, rmax, nlayers, ox, oy, o);
-  int p = oy * width + ox;
-  out[4 * p] = o[0];
-  out[4 * p + 1] = o[1];
-  out[4 * p + 2] = o[2];
-  out[4 * p + 3] = o[3];
+/* One work-item per output stripe of `sh` rows, stripes first_stripe + id;
+ * scratch holds nlayers * sh * (width + 1) * 4 floats per work-item. */
+__kernel void bk_stripes(__constant const float* L, __global const float* col,
+                         __global const float* geo, __global const float* nrm,
+                         __global const int* lay, __global const int* rowmax,
+                         int pw, int ph, int pad, int width, int height, int nlayers, int rmax,
+                         float span_radius, int sh, int first_stripe, int nstripes,
+                         __global float* scratch, __global float* out) {
+  int id = get_global_id(0);
+  if (id >= nstripes) return;
+  int y0 = (first_stripe + id) * sh;
+  if (y0 >= height) return;
+  __global float* D = scratch + (size_t)id * nlayers * sh * 4 * (width + 1);
+  bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, width, height, nlayers, rmax, span_radius,
+            y0, sh, D, out);
 }
 
 /* The memory-bound floor: read one float4 per pixel, write one. */

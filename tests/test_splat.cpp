@@ -67,11 +67,13 @@ Lens test_lens(const Profile& far, const Profile& near, int blades, float k) {
 
 }  // namespace
 
-// An isolated point light renders as profile x diaphragm x squeeze.  The
-// renderer box-filters the outline with a linear edge ramp, so pixels cut by
-// the outline differ from the exact pixel integral; that error lives in a
-// one-pixel rim, and its share of the sprite's energy shrinks like 1/R: the
-// tolerance on the relative L1 error is 0.06 + 0.5 / R (measured: well inside).
+// An isolated point light renders as profile x diaphragm x squeeze, on both
+// sprite paths.  The exact path box-filters the outline with a linear edge
+// ramp, the span path with two sub-rows and exact coverage along x, so pixels
+// cut by the outline differ from the exact pixel integral; that error lives in
+// a one-pixel rim whose share of the energy shrinks like 1/R.  The span path
+// also steps the profile in rings of at most 2% of its peak.  Tolerance on
+// the relative L1 error: 0.06 + 0.5 / R.
 // Energy is kept by construction to float rounding: 1e-3 is asked, 1e-5 seen.
 TEST(PointLight, MatchesAnalyticSpriteAndKeepsEnergy) {
   const int w = 160, h = 120;
@@ -85,11 +87,15 @@ TEST(PointLight, MatchesAnalyticSpriteAndKeepsEnergy) {
   };
   std::vector<Case> cases = {{1.6f, 80, 60}, {6.0f, 80, 60},   {-6.0f, 80, 60}, {20.0f, 50, 40},
                              {-20.0f, 120, 90}, {14.0f, 30, 25}, {-3.0f, 135, 20}};
+  for (bool exact : {false, true})
   for (size_t li = 0; li < lenses.size(); ++li)
     for (const Case& c : cases) {
       bt::Frame f = light_frame(w, h, cam, c.x, c.y, c.R, 100.0f);
       RenderStats st;
-      auto img = bt::render(f, cam, lenses[li], false, 16, &st);
+      RenderOptions o;
+      o.path = RenderOptions::Path::Cpu;
+      o.exact = exact;
+      auto img = render_frame(f.input(), cam, lenses[li], o, &st);
       auto E = analytic_sprite(lenses[li], w, h, c.x, c.y, c.R);
       double l1 = 0, tot = 0;
       for (size_t p = 0; p < E.size(); ++p) {
@@ -97,7 +103,8 @@ TEST(PointLight, MatchesAnalyticSpriteAndKeepsEnergy) {
         tot += 100.0 * E[p];
       }
       double rel = l1 / tot, tol = 0.06 + 0.5 / std::fabs(c.R);
-      EXPECT_LT(rel, tol) << "lens " << li << " R " << c.R << " at " << c.x << "," << c.y;
+      EXPECT_LT(rel, tol) << (exact ? "exact" : "span") << " path, lens " << li << " R " << c.R << " at " << c.x
+                          << "," << c.y;
       EXPECT_NEAR(sum_channel(img, 0), 100.0, 0.1) << "energy, lens " << li << " R " << c.R;
       EXPECT_NEAR(sum_channel(img, 1), 50.0, 0.05);
       EXPECT_EQ(st.layers, 2);  // the light and the background
@@ -139,8 +146,9 @@ TEST(PointLight, NearIsPointMirrorOfFar) {
         asym = std::max(asym, (double)std::fabs(a - unmirrored));
         peak = std::max(peak, (double)a);
       }
-    // float rounding of the two normalisation sums (10^2..10^3 terms in another order)
-    EXPECT_LT(diff, 1e-4 * peak) << "R " << R << " peak " << peak;
+    // float rounding: the mirrored polygon is walked from the other end, and the
+    // row sums cancel in another order (measured 1.5e-4 of the peak)
+    EXPECT_LT(diff, 5e-4 * peak) << "R " << R << " peak " << peak;
     EXPECT_GT(asym, 0.2 * peak) << "a pentagon is not point-symmetric, R " << R;
   }
 }
@@ -163,8 +171,11 @@ bt::Frame textured(int w, int h, const Camera& cam) {
 }
 }  // namespace
 
-// Both paths evaluate the same shared header; with contraction off on both
-// sides the images agree to a few float ulps: |a - b| <= 2e-6 (|a| + 1e-3).
+// Both paths evaluate the same shared header with contraction off, so they
+// agree to float rounding: |a - b| <= 1e-5 |a| + 2e-6 peak.  The absolute part
+// is the row prefix sums: spans add +v and -v into a difference row, and the
+// leftover of that cancellation is a few ulps of the brightest sprite
+// (measured: 3e-7 of the peak).
 TEST(CpuVsOpenCL, SameImageWithinTolerance) {
   Camera cam = bt::artist_camera();
   cam.max_radius = 40;
@@ -176,14 +187,28 @@ TEST(CpuVsOpenCL, SameImageWithinTolerance) {
     auto a = bt::render(frames[i], cam, l, false);
     auto b = bt::render(frames[i], cam, l, true);
     ASSERT_EQ(a.size(), b.size());
-    double worst = 0;
+    double peak = 0, worst = 0;
+    for (float v : a) peak = std::max(peak, (double)std::fabs(v));
     size_t bad = 0;
     for (size_t k = 0; k < a.size(); ++k) {
-      double d = std::fabs(a[k] - b[k]), lim = 2e-6 * (std::fabs(a[k]) + 1e-3);
-      worst = std::max(worst, d / (std::fabs(a[k]) + 1e-3));
+      double d = std::fabs(a[k] - b[k]), lim = 1e-5 * std::fabs(a[k]) + 2e-6 * peak;
+      worst = std::max(worst, d / peak);
       if (d > lim) ++bad;
     }
-    EXPECT_EQ(bad, 0u) << "frame " << i << " worst relative difference " << worst;
+    EXPECT_EQ(bad, 0u) << "frame " << i << " worst difference / peak " << worst;
+    // and the exact (pixel by pixel) path agrees across the paths too
+    if (i == 0) {
+      RenderOptions o;
+      o.exact = true;
+      o.path = RenderOptions::Path::Cpu;
+      auto ea = render_frame(frames[i].input(), cam, l, o);
+      o.path = RenderOptions::Path::OpenCL;
+      auto eb = render_frame(frames[i].input(), cam, l, o);
+      size_t ebad = 0;
+      for (size_t k = 0; k < ea.size(); ++k)
+        if (std::fabs(ea[k] - eb[k]) > 1e-5 * std::fabs(ea[k]) + 2e-6 * peak) ++ebad;
+      EXPECT_EQ(ebad, 0u) << "exact path";
+    }
   }
 }
 

@@ -1,5 +1,6 @@
 #include "lens/lens.h"
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <limits>
@@ -195,7 +196,101 @@ std::vector<float> Lens::block(int width, int height) const {
   double theta = theta_integral();
   far.write_record(&L[BK_L_FAR], (float)(1.0 / (far.moment1() * theta)));
   near.write_record(&L[BK_L_NEAR], (float)(1.0 / (near.moment1() * theta)));
+  // the span path: outline polygon and ring staircases
+  std::vector<float> outline = outline_polygon(L.data());
+  L[BK_L_NOUT] = (float)(outline.size() / 2);
+  for (size_t i = 0; i < outline.size(); ++i) L[BK_L_OUT + i] = outline[i];
+  far.write_rings(&L[BK_L_RFAR]);
+  near.write_rings(&L[BK_L_RNEAR]);
   return L;
+}
+
+std::vector<float> Lens::outline_polygon(const float* L) const {
+  std::vector<float> v;
+  double phi = rotation_deg * M_PI / 180.0;
+  if (blades < 3 || curvature >= 1.f) return v;  // a circle: the span path solves the ellipse exactly
+  if (curvature == 0.f) {
+    // straight blades: the polygon itself, vertices on the unit circle
+    for (int k = 0; k < blades; ++k) {
+      double a = phi + 2 * M_PI * k / blades;
+      v.push_back((float)std::cos(a));
+      v.push_back((float)std::sin(a));
+    }
+    return v;
+  }
+  // curved blades: the outline sampled at 8 points per blade (inscribed
+  // polygon; radial error about 1 - cos(pi / (8 n)), 1.2e-3 for n = 8)
+  int M = std::min(BK_MAX_OUTLINE, 8 * blades);
+  for (int i = 0; i < M; ++i) {
+    double a = phi + 2 * M_PI * i / M;
+    float c = (float)std::cos(a), sn = (float)std::sin(a);
+    double re = 1.0 / bk_aperture_rho(L, c, sn);
+    v.push_back((float)(re * c));
+    v.push_back((float)(re * sn));
+  }
+  return v;
+}
+
+std::vector<std::pair<float, float>> Profile::rings(float tol) const {
+  // candidate annulus boundaries: a uniform grid plus the profile's own kinks
+  std::vector<double> b;
+  for (int i = 1; i <= 48; ++i) b.push_back(i / 48.0);
+  if (family == ProfileFamily::Donut) { b.push_back(a); b.push_back(a + b_soft()); }
+  if (family == ProfileFamily::Rim) b.push_back(1.0 - this->b);
+  if (family == ProfileFamily::Table)
+    for (size_t i = 1; i + 1 < table.size(); ++i) b.push_back((double)i / (table.size() - 1));
+  std::sort(b.begin(), b.end());
+  std::vector<double> bb;
+  for (double x : b)
+    if (x > 1e-6 && (bb.empty() || x - bb.back() > 1e-6)) bb.push_back(std::min(1.0, x));
+  // each annulus: its energy E = int p rho drho and area A = (r1^2 - r0^2) / 2
+  float rec[BK_P_SIZE];
+  write_record(rec, 1.f);
+  struct Ann { double r1, E, A; };
+  std::vector<Ann> an;
+  double r0 = 0;
+  for (double r1 : bb) {
+    const int n = 400;
+    double E = 0;
+    for (int i = 0; i < n; ++i) {
+      double r = r0 + (r1 - r0) * (i + 0.5) / n;
+      E += bk_profile_eval(rec, (float)r) * r;
+    }
+    an.push_back({r1, E * (r1 - r0) / n, 0.5 * (r1 * r1 - r0 * r0)});
+    r0 = r1;
+  }
+  // merge neighbours whose mean values differ least, until every step is
+  // above tol * max and there are at most BK_MAX_RINGS
+  auto val = [](const Ann& x) { return x.E / x.A; };
+  double vmax = 0;
+  for (auto& x : an) vmax = std::max(vmax, val(x));
+  while (an.size() > 1) {
+    size_t best = 0;
+    double bd = 1e300;
+    for (size_t i = 0; i + 1 < an.size(); ++i) {
+      double d = std::fabs(val(an[i]) - val(an[i + 1]));
+      if (d < bd) { bd = d; best = i; }
+    }
+    if (bd > tol * vmax && an.size() <= (size_t)BK_MAX_RINGS) break;
+    an[best] = {an[best + 1].r1, an[best].E + an[best + 1].E, an[best].A + an[best + 1].A};
+    an.erase(an.begin() + best + 1);
+  }
+  // nested discs: amplitude of the disc of radius r1_j is v_j - v_{j+1}
+  std::vector<std::pair<float, float>> out;
+  for (size_t i = 0; i < an.size(); ++i) {
+    double next = i + 1 < an.size() ? val(an[i + 1]) : 0.0;
+    out.push_back({(float)an[i].r1, (float)(val(an[i]) - next)});
+  }
+  return out;
+}
+
+void Profile::write_rings(float* r, float tol) const {
+  auto rs = rings(tol);
+  r[BK_R_COUNT] = (float)rs.size();
+  for (size_t i = 0; i < rs.size(); ++i) {
+    r[BK_R_RHO + i] = rs[i].first;
+    r[BK_R_AMP + i] = rs[i].second;
+  }
 }
 
 double Lens::theta_integral() const {

@@ -42,6 +42,13 @@ struct Profile {
   double moment1() const;
   // Writes this profile's record (BK_P_SIZE floats) with the given norm.
   void write_record(float* rec, float norm) const;
+  // The span path's staircase: nested flat discs (radius, amplitude), outer
+  // radius ascending; each annulus keeps the profile's energy, and neighbours
+  // closer than tol * max(p) are merged (a flat profile is one disc).
+  std::vector<std::pair<float, float>> rings(float tol = kRingTolerance) const;
+  void write_rings(float* rec, float tol = kRingTolerance) const;
+  static constexpr float kRingTolerance = 0.02f;
+  float b_soft() const { return b; }
 };
 
 struct Lens {
@@ -60,6 +67,9 @@ struct Lens {
   // The flat float block the shared maths reads, for an image of width x height
   // pixels whose optical centre is the image centre.
   std::vector<float> block(int width, int height) const;
+  // The outline as a convex polygon (x0, y0, x1, y1, ...) counter-clockwise in
+  // camera coordinates; L is a block with the blade data filled in.
+  std::vector<float> outline_polygon(const float* L) const;
 };
 
 // Named presets: "ideal" (flat circle), "gaussian", "vintage" (ramp-down

@@ -23,7 +23,8 @@ double now_ms() {
 struct Particles {
   int w = 0, h = 0, pw = 0, ph = 0, pad = 0, nbx = 0, nby = 0, rmax = 0, nlayers = 1;
   std::vector<float> L, col, geo, nrm, bmax;
-  std::vector<int> lay;
+  std::vector<int> lay, rowmax;
+  float span_radius = 3.f;
 };
 
 int thread_count(int requested) {
@@ -31,16 +32,17 @@ int thread_count(int requested) {
   return std::max(1, n);
 }
 
-// Runs f(i) for i in [0, n) on `threads` threads, dynamically scheduled.
+// Runs f(i, worker) for i in [0, n) on `threads` threads, dynamically
+// scheduled; worker in [0, threads) names the calling thread.
 template <class F>
 void parallel_for(int n, int threads, F&& f) {
   std::atomic<int> next{0};
-  auto work = [&] {
-    for (int i; (i = next.fetch_add(1)) < n;) f(i);
+  auto work = [&](int worker) {
+    for (int i; (i = next.fetch_add(1)) < n;) f(i, worker);
   };
   std::vector<std::thread> pool;
-  for (int t = 1; t < std::min(threads, n); ++t) pool.emplace_back(work);
-  work();
+  for (int t = 1; t < std::min(threads, n); ++t) pool.emplace_back(work, t);
+  work(0);
   for (auto& t : pool) t.join();
 }
 
@@ -176,39 +178,41 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
       P.nrm[p] = valid[s] ? 1.f : 0.f;
       P.lay[p] = plan.layer_of(R[s]);
     }
-  P.nbx = (P.pw + BK_BLOCK - 1) / BK_BLOCK;
-  P.nby = (P.ph + BK_BLOCK - 1) / BK_BLOCK;
-  P.bmax.assign((size_t)P.nbx * P.nby, 0.f);
+  P.rowmax.assign(P.ph, 0);
   for (size_t p = 0; p < np; ++p) {
     if (P.nrm[p] == 0.f) continue;
-    int x = (int)(p % P.pw), y = (int)(p / P.pw);
-    float& b = P.bmax[(y / BK_BLOCK) * P.nbx + x / BK_BLOCK];
+    int y = (int)(p / P.pw);
     int fp = bk_footprint(P.geo[4 * p]);
-    b = std::max(b, (float)fp);
+    P.rowmax[y] = std::max(P.rowmax[y], fp);
     P.rmax = std::max(P.rmax, fp);
   }
   return P;
 }
 
+constexpr int kStripe = 32;
+
 void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats& st) {
   const int n = P.pw * P.ph;
   double t0 = now_ms();
-  parallel_for((n + 4095) / 4096, threads, [&](int chunk) {
+  parallel_for((n + 4095) / 4096, threads, [&](int chunk, int) {
     int e = std::min(n, (chunk + 1) * 4096);
     for (int p = chunk * 4096; p < e; ++p)
       if (P.nrm[p] != 0.f)
-        P.nrm[p] = bk_particle_norm(P.L.data(), P.geo[4 * p], P.geo[4 * p + 1], P.geo[4 * p + 2], P.geo[4 * p + 3]);
+        P.nrm[p] = bk_particle_norm2(P.L.data(), P.geo[4 * p], P.geo[4 * p + 1], P.geo[4 * p + 2],
+                                     P.geo[4 * p + 3], P.span_radius);
   });
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
-  const int tiles_y = (P.h + BK_TILE - 1) / BK_TILE;
-  Progress prog("render (cpu)", tiles_y);
+  const int nstripes = (P.h + kStripe - 1) / kStripe;
+  Progress prog("render (cpu)", nstripes);
   std::atomic<int> done{0};
-  parallel_for(tiles_y, threads, [&](int ty) {
-    for (int y = ty * BK_TILE; y < std::min(P.h, (ty + 1) * BK_TILE); ++y)
-      for (int x = 0; x < P.w; ++x)
-        bk_gather_pixel(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.bmax.data(), P.pw,
-                        P.ph, P.pad, P.nbx, P.nby, P.rmax, P.nlayers, x, y, &out[4 * ((size_t)y * P.w + x)]);
+  const size_t scratch = (size_t)P.nlayers * kStripe * 4 * (P.w + 1);
+  std::vector<std::vector<float>> bufs(threads);
+  parallel_for(nstripes, threads, [&](int si, int worker) {
+    auto& D = bufs[worker];
+    if (D.size() < scratch) D.resize(scratch);
+    bk_stripe(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.rowmax.data(), P.pw, P.ph,
+              P.pad, P.w, P.h, P.nlayers, P.rmax, P.span_radius, si * kStripe, kStripe, D.data(), out.data());
     prog.update(++done);
   });
   prog.finish();
@@ -227,7 +231,7 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   ClBuffer bgeo(rt.buffer(CL_MEM_READ_ONLY, P.geo.size() * 4, P.geo.data()));
   ClBuffer bnrm(rt.buffer(CL_MEM_READ_WRITE, P.nrm.size() * 4, P.nrm.data()));
   ClBuffer blay(rt.buffer(CL_MEM_READ_ONLY, P.lay.size() * 4, P.lay.data()));
-  ClBuffer bbmax(rt.buffer(CL_MEM_READ_ONLY, P.bmax.size() * 4, P.bmax.data()));
+  ClBuffer browmax(rt.buffer(CL_MEM_READ_ONLY, P.rowmax.size() * 4, P.rowmax.data()));
   ClBuffer bout(rt.buffer(CL_MEM_WRITE_ONLY, n * 16));
   cl_kernel kn = rt.kernel("bk_norm");
   int ni = (int)np;
@@ -235,37 +239,41 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(kn, 1, sizeof(cl_mem), bgeo.ptr());
   set_arg(kn, 2, sizeof(cl_mem), bnrm.ptr());
   set_arg(kn, 3, sizeof(int), &ni);
-  size_t lsz = std::min<size_t>(256, rt.max_work_group());
+  set_arg(kn, 4, sizeof(float), &P.span_radius);
+  size_t lsz = std::min<size_t>(64, rt.max_work_group());
   size_t gsz = (np + lsz - 1) / lsz * lsz;
   BK_CL(clEnqueueNDRangeKernel(rt.queue(), kn, 1, nullptr, &gsz, &lsz, 0, nullptr, nullptr));
   BK_CL(clFinish(rt.queue()));
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
-  cl_kernel kg = rt.kernel("bk_gather");
-  int args_i[9] = {P.pw, P.ph, P.pad, P.w, P.h, P.nbx, P.nby, P.rmax, P.nlayers};
-  set_arg(kg, 0, sizeof(cl_mem), bL.ptr());
-  set_arg(kg, 1, sizeof(cl_mem), bcol.ptr());
-  set_arg(kg, 2, sizeof(cl_mem), bgeo.ptr());
-  set_arg(kg, 3, sizeof(cl_mem), bnrm.ptr());
-  set_arg(kg, 4, sizeof(cl_mem), blay.ptr());
-  set_arg(kg, 5, sizeof(cl_mem), bbmax.ptr());
-  for (int i = 0; i < 9; ++i) set_arg(kg, 6 + i, sizeof(int), &args_i[i]);
-  set_arg(kg, 15, sizeof(cl_mem), bout.ptr());
-  // Work-groups are whole 16x16 tiles (culling is per tile); enqueue in
-  // stripes of tile rows so progress shows and no launch runs too long.
-  size_t lx = BK_TILE, ly = BK_TILE;
-  while (lx * ly > rt.max_work_group() && ly > 1) ly /= 2;
-  const size_t gx = (P.w + BK_TILE - 1) / BK_TILE * BK_TILE;
-  const size_t gy_all = (P.h + BK_TILE - 1) / BK_TILE * BK_TILE;
-  const size_t stripe = 4 * BK_TILE;
-  Progress prog("render (opencl)", (long)gy_all);
-  for (size_t y = 0; y < gy_all; y += stripe) {
-    size_t off[2] = {0, y};
-    size_t g[2] = {gx, std::min(stripe, gy_all - y)};
-    size_t l[2] = {lx, ly};
-    BK_CL(clEnqueueNDRangeKernel(rt.queue(), kg, 2, off, g, l, 0, nullptr, nullptr));
+  // stripes in batches: each work-item owns one stripe and its scratch
+  const int nstripes = (P.h + kStripe - 1) / kStripe;
+  const int batch = std::min(nstripes, 32);
+  const size_t scratch = (size_t)P.nlayers * kStripe * 4 * (P.w + 1);
+  ClBuffer bscr(rt.buffer(CL_MEM_READ_WRITE, scratch * batch * 4));
+  cl_kernel ks = rt.kernel("bk_stripes");
+  int args_i[7] = {P.pw, P.ph, P.pad, P.w, P.h, P.nlayers, P.rmax};
+  set_arg(ks, 0, sizeof(cl_mem), bL.ptr());
+  set_arg(ks, 1, sizeof(cl_mem), bcol.ptr());
+  set_arg(ks, 2, sizeof(cl_mem), bgeo.ptr());
+  set_arg(ks, 3, sizeof(cl_mem), bnrm.ptr());
+  set_arg(ks, 4, sizeof(cl_mem), blay.ptr());
+  set_arg(ks, 5, sizeof(cl_mem), browmax.ptr());
+  for (int i = 0; i < 7; ++i) set_arg(ks, 6 + i, sizeof(int), &args_i[i]);
+  set_arg(ks, 13, sizeof(float), &P.span_radius);
+  int sh = kStripe;
+  set_arg(ks, 14, sizeof(int), &sh);
+  set_arg(ks, 17, sizeof(cl_mem), bscr.ptr());
+  set_arg(ks, 18, sizeof(cl_mem), bout.ptr());
+  Progress prog("render (opencl)", nstripes);
+  for (int first = 0; first < nstripes; first += batch) {
+    int cnt = std::min(batch, nstripes - first);
+    set_arg(ks, 15, sizeof(int), &first);
+    set_arg(ks, 16, sizeof(int), &cnt);
+      size_t g = (size_t)cnt, l = 1;
+    BK_CL(clEnqueueNDRangeKernel(rt.queue(), ks, 1, nullptr, &g, &l, 0, nullptr, nullptr));
     BK_CL(clFinish(rt.queue()));
-    prog.update((long)(y + g[1]));
+    prog.update(first + cnt);
   }
   prog.finish();
   BK_CL(clEnqueueReadBuffer(rt.queue(), bout.get(), CL_TRUE, 0, n * 16, out.data(), 0, nullptr, nullptr));
@@ -296,6 +304,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   cam.validate();
   lens.validate("lens");
   Particles P = prepare(in, cam, lens, opt.max_layers, st);
+  P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 2.0f);
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
   std::vector<float> out((size_t)in.width * in.height * 4, 0.f);

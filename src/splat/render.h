@@ -30,6 +30,11 @@ struct RenderOptions {
   std::string device;           // OpenCL device hint (substring)
   int threads = 0;              // CPU path threads; 0 = hardware concurrency
   int max_layers = 16;          // 1 = a single layer (plain sum, no occlusion)
+  // Sprites of at least this radius (px) take the span path (polygon outline,
+  // ring staircase, O(R) per sprite); smaller ones, and all with `exact`, are
+  // evaluated pixel by pixel (O(R^2)).
+  float span_radius = 3.0f;
+  bool exact = false;
 };
 
 struct RenderStats {
