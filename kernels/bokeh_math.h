@@ -93,9 +93,14 @@
 #define BK_R_RHO 1
 #define BK_R_AMP (1 + BK_MAX_RINGS)
 #define BK_R_SIZE (1 + 2 * BK_MAX_RINGS)
+/* ring tables per radius class: rings no narrower than about 1.5 px, so a
+ * small sprite takes few rings ("model no more than the sprite shows") */
+#define BK_RING_CLASSES 4
 #define BK_L_RFAR (BK_L_OUT + 2 * BK_MAX_OUTLINE)
-#define BK_L_RNEAR (BK_L_RFAR + BK_R_SIZE)
-#define BK_L_SIZE (BK_L_RNEAR + BK_R_SIZE)
+#define BK_L_RNEAR (BK_L_RFAR + BK_RING_CLASSES * BK_R_SIZE)
+#define BK_L_SIZE (BK_L_RNEAR + BK_RING_CLASSES * BK_R_SIZE)
+/* class c holds at most bk_ring_class_max(c) rings, for |R| < bk_ring_class_top(c) */
+#define BK_RING_CLASS_OF(aR) ((aR) < 6.0f ? 0 : ((aR) < 12.0f ? 1 : ((aR) < 24.0f ? 2 : 3)))
 
 /* Signed CoC diameter on the sensor in mm (model.md section 1).
  * f focal length, A aperture diameter, S focus distance, z depth, all mm.

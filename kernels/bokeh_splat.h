@@ -92,7 +92,8 @@ BK_FN void bk_composite(const float* acc, int nlayers, float* out) {
  *           Cost O(R * rings) instead of O(R^2).
  * -------------------------------------------------------------------------*/
 
-#define BK_SUBROWS 2
+/* sub-rows per pixel row: more for small sprites, whose outline spans few rows */
+#define BK_SUBROWS_OF(aR) ((aR) < 3.0f ? 4 : 2)
 
 /* Adds value v over the continuous span [a, b] of a difference row (pixel i
  * covers [i - 0.5, i + 0.5]); coverage at the two ends is fractional. */
@@ -148,10 +149,12 @@ BK_FN float bk_chain_x(const float* px, const float* py, int M, int b, int dir, 
 BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, float ey,
                            int dy0, int dy1, BK_GLOBAL float* D, int rstride, int width, int cx,
                            const float* c, int write) {
-  BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR);
+  float aRc = bk_fabs(R);
+  BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR) + BK_RING_CLASS_OF(aRc) * BK_R_SIZE;
   int K = (int)rg[BK_R_COUNT];
   float total = 0.0f;
-  const float hsub = 1.0f / (float)BK_SUBROWS;
+  const int nsub = BK_SUBROWS_OF(aRc);
+  const float hsub = 1.0f / (float)nsub;
   int M = (int)L[BK_L_NOUT];
   if (M == 0) {
     /* a circular aperture: the squeezed sprite is an ellipse, d^T Q d <= (rho R)^2
@@ -163,7 +166,7 @@ BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, 
       float rr = rg[BK_R_RHO + k] * R, amp = rg[BK_R_AMP + k] * hsub;
       if (amp == 0.0f) continue;
       for (int dy = dy0; dy <= dy1; ++dy) {
-        for (int sr = 0; sr < BK_SUBROWS; ++sr) {
+        for (int sr = 0; sr < nsub; ++sr) {
           float yc = -((float)dy - 0.5f + ((float)sr + 0.5f) * hsub); /* camera y */
           float disc = q12 * q12 * yc * yc - q11 * (q22 * yc * yc - rr * rr);
           if (disc <= 0.0f) continue;
@@ -193,7 +196,7 @@ BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, 
     float inv = 1.0f / rho;
     int ia = t, ib = t;
     for (int dy = dy0; dy <= dy1; ++dy) {
-      for (int sr = 0; sr < BK_SUBROWS; ++sr) {
+      for (int sr = 0; sr < nsub; ++sr) {
         float y = ((float)dy - 0.5f + ((float)sr + 0.5f) * hsub) * inv;
         if (y < py[t] || y > py[b]) continue;
         float xa = bk_chain_x(px, py, M, b, 1, &ia, y) * rho;

@@ -55,6 +55,8 @@ int cmd_render(int argc, char** argv) {
       {"--device", "", "NAME", "OpenCL device (substring of platform/device name)"},
       {"--threads", "", "N", "CPU path threads (default: all cores)"},
       {"--layers", "", "N", "most depth layers (default 16; 1 = a plain sum, no occlusion)"},
+      {"--exact", "", "", "evaluate every sprite pixel by pixel (O(R^2); the reference for the span path)"},
+      {"--span-radius", "", "PX", "sprites of at least this radius take the span path (default 0.5: all but points)"},
       {"--half", "", "", "write the defocused colour as half float (pass-through channels keep their type)"},
       {"--compression", "", "NAME", "EXR compression (default zip)"},
       {"--drop-channels", "", "", "write only the defocused RGBA (default: pass other channels through)"},
@@ -158,6 +160,9 @@ int cmd_render(int argc, char** argv) {
   opt.threads = args.integer("--threads", 0);
   opt.max_layers = args.integer("--layers", 16);
   if (opt.max_layers < 1 || opt.max_layers > 16) throw UsageError("--layers must be in 1..16");
+  opt.exact = args.has("--exact");
+  opt.span_radius = (float)args.number("--span-radius", 0.5);
+  if (!(opt.span_radius >= 0.5f)) throw UsageError("--span-radius must be >= 0.5 px");
 
   log_verbose(cam.describe());
   FrameInput fi;

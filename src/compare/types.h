@@ -76,6 +76,11 @@ struct Report {
   std::vector<FailRow> fail;
   std::vector<std::string> warnings;
   std::string plot_status;  // "" = charts made
+  struct Scales {
+    double tm = 0;              // the tone-mapped error map's full scale
+    double lin_lo = 0, lin_hi = 0;  // log10 range of the linear error map
+  };
+  std::map<int, Scales> scales;  // per case index
   double seconds = 0;
 };
 

@@ -197,11 +197,15 @@ std::vector<float> Lens::block(int width, int height) const {
   far.write_record(&L[BK_L_FAR], (float)(1.0 / (far.moment1() * theta)));
   near.write_record(&L[BK_L_NEAR], (float)(1.0 / (near.moment1() * theta)));
   // the span path: outline polygon and ring staircases
+  const float kRingTolerance = Profile::kRingTolerance;
   std::vector<float> outline = outline_polygon(L.data());
   L[BK_L_NOUT] = (float)(outline.size() / 2);
   for (size_t i = 0; i < outline.size(); ++i) L[BK_L_OUT + i] = outline[i];
-  far.write_rings(&L[BK_L_RFAR]);
-  near.write_rings(&L[BK_L_RNEAR]);
+  const int class_max[BK_RING_CLASSES] = {3, 6, 12, BK_MAX_RINGS};
+  for (int c = 0; c < BK_RING_CLASSES; ++c) {
+    far.write_rings(&L[BK_L_RFAR + c * BK_R_SIZE], kRingTolerance, class_max[c]);
+    near.write_rings(&L[BK_L_RNEAR + c * BK_R_SIZE], kRingTolerance, class_max[c]);
+  }
   return L;
 }
 
@@ -231,7 +235,7 @@ std::vector<float> Lens::outline_polygon(const float* L) const {
   return v;
 }
 
-std::vector<std::pair<float, float>> Profile::rings(float tol) const {
+std::vector<std::pair<float, float>> Profile::rings(float tol, int max_rings) const {
   // candidate annulus boundaries: a uniform grid plus the profile's own kinks
   std::vector<double> b;
   for (int i = 1; i <= 48; ++i) b.push_back(i / 48.0);
@@ -271,7 +275,7 @@ std::vector<std::pair<float, float>> Profile::rings(float tol) const {
       double d = std::fabs(val(an[i]) - val(an[i + 1]));
       if (d < bd) { bd = d; best = i; }
     }
-    if (bd > tol * vmax && an.size() <= (size_t)BK_MAX_RINGS) break;
+    if (bd > tol * vmax && an.size() <= (size_t)max_rings) break;
     an[best] = {an[best + 1].r1, an[best].E + an[best + 1].E, an[best].A + an[best + 1].A};
     an.erase(an.begin() + best + 1);
   }
@@ -284,8 +288,8 @@ std::vector<std::pair<float, float>> Profile::rings(float tol) const {
   return out;
 }
 
-void Profile::write_rings(float* r, float tol) const {
-  auto rs = rings(tol);
+void Profile::write_rings(float* r, float tol, int max_rings) const {
+  auto rs = rings(tol, max_rings);
   r[BK_R_COUNT] = (float)rs.size();
   for (size_t i = 0; i < rs.size(); ++i) {
     r[BK_R_RHO + i] = rs[i].first;

@@ -45,8 +45,8 @@ struct Profile {
   // The span path's staircase: nested flat discs (radius, amplitude), outer
   // radius ascending; each annulus keeps the profile's energy, and neighbours
   // closer than tol * max(p) are merged (a flat profile is one disc).
-  std::vector<std::pair<float, float>> rings(float tol = kRingTolerance) const;
-  void write_rings(float* rec, float tol = kRingTolerance) const;
+  std::vector<std::pair<float, float>> rings(float tol = kRingTolerance, int max_rings = BK_MAX_RINGS) const;
+  void write_rings(float* rec, float tol = kRingTolerance, int max_rings = BK_MAX_RINGS) const;
   static constexpr float kRingTolerance = 0.02f;
   float b_soft() const { return b; }
 };

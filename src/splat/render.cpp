@@ -304,7 +304,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   cam.validate();
   lens.validate("lens");
   Particles P = prepare(in, cam, lens, opt.max_layers, st);
-  P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 2.0f);
+  P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
   std::vector<float> out((size_t)in.width * in.height * 4, 0.f);

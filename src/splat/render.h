@@ -33,7 +33,7 @@ struct RenderOptions {
   // Sprites of at least this radius (px) take the span path (polygon outline,
   // ring staircase, O(R) per sprite); smaller ones, and all with `exact`, are
   // evaluated pixel by pixel (O(R^2)).
-  float span_radius = 3.0f;
+  float span_radius = 0.5f;
   bool exact = false;
 };
 
