@@ -497,6 +497,64 @@ TEST(TraceScene, ErrorsNameFileFieldAndRule) {
             std::string::npos);
 }
 
+// ---- textures and the sample scenes ----
+
+TEST(TraceScene, TexturesEvaluate) {
+  SurfacePoint sp;
+  Texture c;
+  c.kind = Texture::Kind::Checker;
+  c.a = {1, 0, 0};
+  c.b = {0, 0, 1};
+  c.scale = 0.5;
+  sp.mu = 0.25, sp.mv = 0.25;
+  EXPECT_EQ(c.eval(sp).x, 1.0);
+  sp.mu = 0.75;
+  EXPECT_EQ(c.eval(sp).z, 1.0);
+  sp.mu = -0.25;  // floor(-0.5) = -1: odd
+  EXPECT_EQ(c.eval(sp).z, 1.0);
+  Texture g;
+  g.kind = Texture::Kind::Gradient;
+  g.a = {0, 0, 0};
+  g.b = {2, 4, 6};
+  g.from = {0, 0, 0};
+  g.to = {0, 2, 0};
+  sp.p = {5, 1, 3};  // halfway along the axis, anywhere across it
+  EXPECT_NEAR(g.eval(sp).y, 2.0, 1e-12);
+  sp.p = {0, 9, 0};  // clamped
+  EXPECT_NEAR(g.eval(sp).z, 6.0, 1e-12);
+  // an image on a card facing the camera: the top-left quadrant of the test
+  // card is sRGB (220, 60, 40), i.e. linear (0.716, 0.0452, 0.0213)
+  json cam = {{"resolution", {64, 64}}, {"focal_length_mm", 50}, {"f_stop", 4}, {"focus_distance", 2.0},
+              {"look_at", {0, 0, -1}}};
+  json card = {{"type", "rectangle"}, {"center", {0, 0, -2}}, {"u", {1, 0, 0}}, {"v", {0, 1, 0}},
+               {"material", {{"color", {{"image", {{"file", "textures/poster.png"}}}}}}}};
+  json j = {{"camera", cam}, {"primitives", {card}}};
+  Scene s = scene_from_json_text(j.dump(), "card.json", std::string(BOKEH_SOURCE_DIR) + "/samples/scenes");
+  PinholeImage pin = render_pinhole(s, opts(1));
+  TraceCamera tc(s.camera);
+  double px, py;
+  ASSERT_TRUE(tc.project({-0.375, 0.375, -2}, &px, &py));  // texel (8, 8) of 64 x 64, from the top left
+  const float* c0 = &pin.rgba[4 * ((int)py * 64 + (int)px)];
+  EXPECT_NEAR(c0[0], 0.716, 0.003);
+  EXPECT_NEAR(c0[1], 0.0452, 0.001);
+  EXPECT_NEAR(c0[2], 0.0213, 0.001);
+}
+
+TEST(TraceScene, SampleScenesLoadAndRender) {
+  // every sample scene parses and gives a finite pinhole pass with some
+  // geometry and a finite, non-negative 4-spp reference
+  for (const char* n : {"01_point_lights", "02_receding_plane", "03_blurred_fg_over_sharp_bg",
+                        "04_sharp_fg_over_blurred_bg", "05_fence_lights", "06_cats_eye_corners", "07_composition"}) {
+    Scene s = load_scene(std::string(BOKEH_SOURCE_DIR) + "/samples/scenes/" + n + ".json");
+    PinholeImage pin = render_pinhole(s, opts(1));
+    long hits = 0;
+    for (float z : pin.z) hits += std::isfinite(z) && z > 0;
+    EXPECT_GT(hits, 0) << n;
+    ReferenceImage ref = render_reference(s, opts(4));
+    for (float v : ref.rgba) ASSERT_TRUE(std::isfinite(v) && v >= 0) << n;
+  }
+}
+
 // ---- the command line: pinhole pass -> bokeh render with no camera flags ----
 
 TEST(TraceCli, PinholePassCarriesTheCameraToRender) {

@@ -109,8 +109,14 @@ int cmd_trace(int argc, char** argv) {
                        " " + scene.camera.units + ")");
   }
   // lens: the scene's, unless --lens / --preset replace it; profile, blade and cat's eye flags override
-  const std::string scene_lens = lens_to_json(scene.lens);
-  scene.lens = lens_from_flags(args, &scene_lens, scene_path);
+  std::vector<OptSpec> lens_specs;
+  append_lens_specs(lens_specs);
+  bool lens_flags = false;
+  for (auto& o : lens_specs) lens_flags |= args.has(o.name);
+  if (lens_flags) {
+    const std::string scene_lens = lens_to_json(scene.lens);
+    scene.lens = lens_from_flags(args, &scene_lens, scene_path);
+  }
 
   trace::TraceOptions opt;
   opt.spp = args.integer("--spp", 64);
