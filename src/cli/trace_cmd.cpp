@@ -35,11 +35,12 @@ std::string num(double v) {
   return b;
 }
 
-std::vector<Channel> rgba_channels(int w, int h, const std::vector<float>& rgba, const char* prefix) {
+std::vector<Channel> rgba_channels(int w, int h, const std::vector<float>& rgba, const char* prefix, bool half) {
   std::vector<Channel> ch(4);
   const char* names[4] = {"R", "G", "B", "A"};
   for (int c = 0; c < 4; ++c) {
     ch[c].name = std::string(prefix) + names[c];
+    ch[c].half = half;
     ch[c].data.resize((size_t)w * h);
     for (size_t i = 0; i < ch[c].data.size(); ++i) ch[c].data[i] = rgba[i * 4 + c];
   }
@@ -63,7 +64,7 @@ int cmd_trace(int argc, char** argv) {
   };
   append_lens_specs(specs);
   std::vector<OptSpec> more = {
-      {"--half", "", "", "write half-float channels"},
+      {"--half", "", "", "write half-float colour channels (Z stays float)"},
       {"--preview", "", "OUT.png", "also write an sRGB preview of the reference"},
       {"--pinhole-preview", "", "OUT.png", "also write an sRGB preview of the pinhole pass"},
       {"--preview-exposure", "", "STOPS", "exposure of the previews (default 0)"},
@@ -145,8 +146,8 @@ int cmd_trace(int argc, char** argv) {
   log_verbose("lens: " + lens_to_json(scene.lens));
   const float exposure = (float)args.number("--preview-exposure", 0);
 
+  const bool half = args.has("--half");
   WriteOptions wo;
-  wo.half = args.has("--half");
   wo.attributes[attr::kVersion] = BOKEH_VERSION;
   wo.attributes[attr::kFocalLength] = num(scene.camera.focal_mm);
   wo.attributes[attr::kFStop] = num(scene.camera.fstop);
@@ -160,7 +161,7 @@ int cmd_trace(int argc, char** argv) {
   if (!pin_path.empty()) {
     trace::TraceStats st;
     trace::PinholeImage pin = trace::render_pinhole(scene, opt, &st);
-    std::vector<Channel> ch = rgba_channels(pin.width, pin.height, pin.rgba, "");
+    std::vector<Channel> ch = rgba_channels(pin.width, pin.height, pin.rgba, "", half);
     ch.push_back({"Z", pin.z, false});
     WriteOptions w = wo;
     w.attributes[attr::kDepthMode] = "z";
@@ -178,9 +179,9 @@ int cmd_trace(int argc, char** argv) {
   if (!ref_path.empty()) {
     trace::TraceStats st;
     trace::ReferenceImage ref = trace::render_reference(scene, opt, &st);
-    std::vector<Channel> ch = rgba_channels(ref.width, ref.height, ref.rgba, "");
+    std::vector<Channel> ch = rgba_channels(ref.width, ref.height, ref.rgba, "", half);
     if (opt.variance) {
-      std::vector<Channel> v = rgba_channels(ref.width, ref.height, ref.var, "var.");
+      std::vector<Channel> v = rgba_channels(ref.width, ref.height, ref.var, "var.", false);
       ch.insert(ch.end(), v.begin(), v.end());
     }
     WriteOptions w = wo;
