@@ -125,19 +125,11 @@ BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, const fl
   d2[4] += w3 * c[0]; d2[5] += w3 * c[1]; d2[6] += w3 * c[2]; d2[7] += w3 * c[3];
 }
 
-/* x where a horizontal line y meets one monotone chain of the polygon (from
- * the top vertex t to the bottom vertex b, stepping dir); *i is the walker. */
-BK_FN float bk_chain_x(const float* px, const float* py, int M, int b, int dir, int* i, float y) {
-  int j = (*i + dir + M) % M;
-  while (*i != b && py[j] < y) {
-    *i = j;
-    j = (j + dir + M) % M;
-  }
-  if (*i == b) return px[b];
-  float y0 = py[*i], y1 = py[j];
-  if (y1 <= y0) return px[j];
-  float t = (y - y0) / (y1 - y0);
-  return px[*i] + t * (px[j] - px[*i]);
+/* x where a horizontal line y meets a monotone chain (vertices top to bottom,
+ * y non-decreasing, n of them, cs the slopes dx/dy); *i only moves down. */
+BK_FN float bk_chain_x(const float* cx, const float* cy, const float* cs, int n, int* i, float y) {
+  while (*i < n - 2 && cy[*i + 1] < y) ++*i;
+  return cx[*i] + (y - cy[*i]) * cs[*i];
 }
 
 /* Span path for one sprite.  Emits sprite rows dy in [dy0, dy1] (image rows
@@ -190,17 +182,43 @@ BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, 
     if (py[i] < py[t]) t = i;
     if (py[i] > py[b]) b = i;
   }
+  /* the two monotone chains from the top vertex to the bottom one */
+  float ax[BK_MAX_OUTLINE + 1], ay[BK_MAX_OUTLINE + 1], bx[BK_MAX_OUTLINE + 1], by[BK_MAX_OUTLINE + 1];
+  float as[BK_MAX_OUTLINE + 1], bs[BK_MAX_OUTLINE + 1];
+  int na = 0, nb = 0;
+  for (int i = t;; i = (i + 1 == M) ? 0 : i + 1) {
+    ax[na] = px[i];
+    ay[na] = py[i];
+    ++na;
+    if (i == b) break;
+  }
+  for (int i = t;; i = (i == 0) ? M - 1 : i - 1) {
+    bx[nb] = px[i];
+    by[nb] = py[i];
+    ++nb;
+    if (i == b) break;
+  }
+  for (int i = 0; i + 1 < na; ++i) {
+    float h = ay[i + 1] - ay[i];
+    as[i] = h > 0.0f ? (ax[i + 1] - ax[i]) / h : 0.0f;
+  }
+  for (int i = 0; i + 1 < nb; ++i) {
+    float h = by[i + 1] - by[i];
+    bs[i] = h > 0.0f ? (bx[i + 1] - bx[i]) / h : 0.0f;
+  }
+  as[na - 1] = bs[nb - 1] = 0.0f;
+  float ytop = py[t], ybot = py[b];
   for (int k = 0; k < K; ++k) {
     float rho = rg[BK_R_RHO + k], amp = rg[BK_R_AMP + k] * hsub;
     if (amp == 0.0f) continue;
     float inv = 1.0f / rho;
-    int ia = t, ib = t;
+    int ia = 0, ib = 0;
     for (int dy = dy0; dy <= dy1; ++dy) {
       for (int sr = 0; sr < nsub; ++sr) {
         float y = ((float)dy - 0.5f + ((float)sr + 0.5f) * hsub) * inv;
-        if (y < py[t] || y > py[b]) continue;
-        float xa = bk_chain_x(px, py, M, b, 1, &ia, y) * rho;
-        float xb = bk_chain_x(px, py, M, b, -1, &ib, y) * rho;
+        if (y < ytop || y > ybot) continue;
+        float xa = bk_chain_x(ax, ay, as, na, &ia, y) * rho;
+        float xb = bk_chain_x(bx, by, bs, nb, &ib, y) * rho;
         float xl = xa < xb ? xa : xb, xr = xa < xb ? xb : xa;
         total += (xr - xl) * amp;
         if (write) bk_span_add(D + (dy - dy0) * rstride, width, (float)cx + xl, (float)cx + xr, c, amp);

@@ -7,6 +7,12 @@
 #include "core/error.h"
 #include "core/version.h"
 
+#ifdef BOKEH_HAVE_COMPARE
+namespace bokeh {
+int cmd_compare(int argc, char** argv);  // src/cli/compare_cmd.cpp
+}
+#endif
+
 namespace {
 void usage() {
   std::printf(
@@ -14,7 +20,11 @@ void usage() {
       "usage: bokeh COMMAND [options]   (bokeh COMMAND --help for each)\n\n"
       "commands:\n"
       "  render   defocus an EXR render pass with depth\n"
-      "  trace    ray-trace a scene: a pinhole pass with depth and a lens-sampled reference\n\n"
+      "  trace    ray-trace a scene: a pinhole pass with depth and a lens-sampled reference\n"
+#ifdef BOKEH_HAVE_COMPARE
+      "  compare  methods against references: speed against accuracy, a report with charts\n"
+#endif
+      "\n"
       "example:\n"
       "  bokeh render shot.exr -o shot_dof.exr --focal-length 50 --f-stop 2 --focus-distance 3\n",
       BOKEH_VERSION);
@@ -34,7 +44,10 @@ int main(int argc, char** argv) {
   try {
     if (cmd == "render") return bokeh::cmd_render(argc, argv);
     if (cmd == "trace") return bokeh::cmd_trace(argc, argv);
-    std::fprintf(stderr, "bokeh ERROR: unknown command \"%s\" (commands: render, trace)\n", cmd.c_str());
+#ifdef BOKEH_HAVE_COMPARE
+    if (cmd == "compare") return bokeh::cmd_compare(argc, argv);
+#endif
+    std::fprintf(stderr, "bokeh ERROR: unknown command \"%s\" (commands: render, trace, compare)\n", cmd.c_str());
     return 2;
   } catch (const bokeh::UsageError& e) {
     std::fprintf(stderr, "bokeh %s ERROR: %s\n", cmd.c_str(), e.what());

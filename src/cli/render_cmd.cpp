@@ -145,7 +145,13 @@ int cmd_render(int argc, char** argv) {
   // depth convention
   std::string dm = args.get("--depth-mode", file_attr(attr::kDepthMode).empty() ? "z" : file_attr(attr::kDepthMode));
   DepthMode mode = parse_depth_mode(dm);
-  double fx = cam.mode == Camera::Mode::Physical ? cam.focal_mm / cam.sensor_width_mm * pass.full_width : 0;
+  // distance -> planar z needs the focal length in pixels of the focused
+  // camera: the sensor sits at the image distance v = f S / (S - f)
+  double fx = 0;
+  if (cam.mode == Camera::Mode::Physical) {
+    double S = cam.focus * cam.unit_mm, v = cam.focal_mm * S / (S - cam.focal_mm);
+    fx = v / cam.sensor_width_mm * pass.full_width;
+  }
   DepthStats ds = convert_depth(pass.depth, pass.width, pass.height, pass.x0, pass.y0, pass.full_width,
                                 pass.full_height, pass.full_x, pass.full_y, mode, fx);
   if (ds.invalid)

@@ -79,6 +79,9 @@ struct CompareOptions {
 // Throws bokeh::Error / UsageError for problems with the options themselves.
 int run_compare(const CompareOptions& opt);
 
+// The names of the metric columns (results.csv), in report order.
+std::vector<std::string> metric_names();
+
 // The embedded plotting script (src/compare/plot_report.py).
 extern const char* const kPlotScript;
 

@@ -342,6 +342,28 @@ std::vector<Window> worst_windows(const std::vector<float>& err, int w, int h, i
         }
       }
     if (!found) break;
+    // centre the window on its error (the first maximum of a plateau sits at a corner)
+    double sw = 0, sx = 0, sy = 0;
+    for (int y = best.y; y < best.y + size; ++y)
+      for (int x = best.x; x < best.x + size; ++x) {
+        double e = err[(size_t)y * w + x];
+        sw += e;
+        sx += e * (x + 0.5);
+        sy += e * (y + 0.5);
+      }
+    if (sw > 0) {
+      int cx = (int)std::lround(sx / sw - 0.5 * size), cy = (int)std::lround(sy / sw - 0.5 * size);
+      cx = std::max(0, std::min(w - size, cx));
+      cy = std::max(0, std::min(h - size, cy));
+      bool overlaps = false;
+      for (auto& o : out)
+        if (cx < o.x + size && o.x < cx + size && cy < o.y + size && o.y < cy + size) overlaps = true;
+      if (!overlaps) {
+        best.x = cx;
+        best.y = cy;
+        best.sum = sum(cx, cy);
+      }
+    }
     out.push_back(best);
   }
   return out;
