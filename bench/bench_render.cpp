@@ -4,11 +4,13 @@
 //
 //   bench_render [--width 1920] [--height 1080] [--radii 8,16,32,64]
 //                [--paths opencl,cpu] [--reps 3] [--csv bench_render.csv]
-//                [--lens vintage]
+//                [--lens vintage] [--frame ramp|constant]
 //
 // The frame: a textured ground plane receding from the camera (blur from the
 // near limit through focus to the far limit) with a band of HDR highlights,
 // through the artist camera so the largest radius is exactly the one asked.
+// --frame constant blurs every pixel by exactly R_max (the case the platform
+// notes measured for disc gathers and tile-binned sprites).
 #include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -35,8 +37,20 @@ struct Frame {
   std::vector<float> rgba, z;
 };
 
-Frame make_frame(int w, int h, double focus, double rmax, double scale) {
+Frame make_frame(int w, int h, double focus, double rmax, double scale, bool constant) {
   Frame f{w, h, std::vector<float>((size_t)w * h * 4), std::vector<float>((size_t)w * h)};
+  if (constant) {
+    // the platform prototype's case: every pixel blurred by exactly rmax
+    float z = (float)(1.0 / (1.0 / focus - rmax / scale));
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) {
+        size_t i = (size_t)y * w + x;
+        bool ch = ((x / 24) + (y / 24)) % 2;
+        f.rgba[4 * i] = ch ? 0.7f : 0.15f; f.rgba[4 * i + 1] = 0.4f; f.rgba[4 * i + 2] = 0.3f; f.rgba[4 * i + 3] = 1;
+        f.z[i] = z;
+      }
+    return f;
+  }
   // inverse depth runs linearly down the frame: from 1/focus + rmax/(2 scale)
   // (near, R = -rmax/2) at the bottom to 1/focus - rmax/scale (far, R = rmax) at the top
   for (int y = 0; y < h; ++y) {
@@ -114,6 +128,7 @@ std::vector<std::string> split(const std::string& s) {
 int main(int argc, char** argv) {
   int w = 1920, h = 1080, reps = 3;
   std::string radii = "8,16,32,64", paths = "opencl,cpu", csv = "bench_render.csv", lens_name = "vintage";
+  std::string frame = "ramp";
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -127,17 +142,18 @@ int main(int argc, char** argv) {
     else if (a == "--reps") reps = std::stoi(next());
     else if (a == "--csv") csv = next();
     else if (a == "--lens") lens_name = next();
-    else { std::fprintf(stderr, "usage: bench_render [--width W] [--height H] [--radii 8,16] [--paths opencl,cpu] [--reps N] [--csv F] [--lens PRESET]\n"); return 2; }
+    else if (a == "--frame") frame = next();
+    else { std::fprintf(stderr, "usage: bench_render [--width W] [--height H] [--radii 8,16] [--paths opencl,cpu] [--reps N] [--csv F] [--lens PRESET] [--frame ramp|constant]\n"); return 2; }
   }
   Lens lens = preset(lens_name);
   char host[256] = {0};
   gethostname(host, sizeof host - 1);
-  std::printf("bench_render: %dx%d, lens %s, %d reps (median), %ld cores, host %s\n", w, h, lens_name.c_str(), reps,
-              sysconf(_SC_NPROCESSORS_ONLN), host);
+  std::printf("bench_render: %dx%d, %s frame, lens %s, %d reps (median), %ld cores, host %s\n", w, h, frame.c_str(),
+              lens_name.c_str(), reps, sysconf(_SC_NPROCESSORS_ONLN), host);
   std::printf("%-8s %6s %10s %10s %10s %9s %8s %6s  %s\n", "path", "R_max", "median_ms", "min_ms", "max_ms", "Mpix/s",
               "peak_MB", "layers", "device");
   std::ofstream out(csv);
-  out << "path,r_max,width,height,median_ms,min_ms,max_ms,mpix_per_s,peak_mb,layers,device\n";
+  out << "frame,lens,path,r_max,width,height,median_ms,min_ms,max_ms,mpix_per_s,peak_mb,layers,device\n";
   for (const std::string& p : split(paths))
     for (const std::string& rs : split(radii)) {
       double rmax = std::stod(rs);
@@ -146,7 +162,7 @@ int main(int argc, char** argv) {
       pid_t pid = fork();
       if (pid == 0) {
         close(fd[0]);
-        Frame f = make_frame(w, h, 3.0, rmax, 1000.0);
+        Frame f = make_frame(w, h, 3.0, rmax, 1000.0, frame == "constant");
         Result r = run_config(f, lens, rmax, p == "opencl", reps);
         if (write(fd[1], &r, sizeof r) != (ssize_t)sizeof r) _exit(1);
         _exit(0);
@@ -165,7 +181,7 @@ int main(int argc, char** argv) {
       std::printf("%-8s %6.0f %10.1f %10.1f %10.1f %9.2f %8.0f %6d  %s\n", p.c_str(), rmax, r.median_ms, r.min_ms,
                   r.max_ms, mpix, r.peak_mb, r.layers, r.path);
       std::fflush(stdout);
-      out << p << "," << rmax << "," << w << "," << h << "," << r.median_ms << "," << r.min_ms << "," << r.max_ms
+      out << frame << "," << lens_name << "," << p << "," << rmax << "," << w << "," << h << "," << r.median_ms << "," << r.min_ms << "," << r.max_ms
           << "," << mpix << "," << r.peak_mb << "," << r.layers << ",\"" << r.path << "\"\n";
     }
   std::printf("wrote %s\n", csv.c_str());

@@ -92,8 +92,9 @@ BK_FN void bk_composite(const float* acc, int nlayers, float* out) {
  *           Cost O(R * rings) instead of O(R^2).
  * -------------------------------------------------------------------------*/
 
-/* sub-rows per pixel row: more for small sprites, whose outline spans few rows */
-#define BK_SUBROWS_OF(aR) ((aR) < 3.0f ? 4 : 2)
+/* sub-rows per pixel row: more for small sprites, whose outline spans few
+ * rows; one for sprites of 8 px and more (exact coverage along x only) */
+#define BK_SUBROWS_OF(aR) ((aR) < 3.0f ? 4 : ((aR) < 8.0f ? 2 : 1))
 
 /* Adds value v over the continuous span [a, b] of a difference row (pixel i
  * covers [i - 0.5, i + 0.5]); coverage at the two ends is fractional. */
@@ -238,6 +239,26 @@ BK_FN float bk_particle_norm2(BK_CONST const float* L, float R, float s, float e
     return sum > 1.0e-12f ? 1.0f / sum : -1.0f;
   }
   return bk_particle_norm(L, R, s, ex, ey);
+}
+
+/* Normalisation of the particles [first, first + count): a run of particles
+ * with identical geometry (a flat region, the sky) shares one computation.
+ * nrm holds 1 for a valid particle on entry, 0 for an invalid one. */
+#define BK_NORM_RUN 32
+BK_FN void bk_norm_run(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_GLOBAL float* nrm,
+                       int first, int count, float span_radius) {
+  float pR = 0.0f, ps = 0.0f, pex = 0.0f, pey = 0.0f, pn = 0.0f;
+  int have = 0;
+  for (int i = first; i < first + count; ++i) {
+    if (nrm[i] == 0.0f) continue;
+    float R = geo[4 * i], s = geo[4 * i + 1], ex = geo[4 * i + 2], ey = geo[4 * i + 3];
+    if (!(have && R == pR && s == ps && ex == pex && ey == pey)) {
+      pn = bk_particle_norm2(L, R, s, ex, ey, span_radius);
+      pR = R; ps = s; pex = ex; pey = ey;
+      have = 1;
+    }
+    nrm[i] = pn;
+  }
 }
 
 /* One output stripe: rows [y0, y0 + sh) of the width x height frame.

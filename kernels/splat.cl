@@ -4,14 +4,12 @@
 #pragma OPENCL FP_CONTRACT OFF
 #include "bokeh_splat.h"
 
-/* Per-particle normalisation: nrm[i] is 1 for a valid particle on entry (0 for
- * an invalid one, which stays 0). */
+/* Per-particle normalisation, BK_NORM_RUN particles per work-item. */
 __kernel void bk_norm(__constant const float* L, __global const float* geo,
                       __global float* nrm, int n, float span_radius) {
-  int i = get_global_id(0);
-  if (i >= n) return;
-  if (nrm[i] == 0.0f) return;
-  nrm[i] = bk_particle_norm2(L, geo[4 * i], geo[4 * i + 1], geo[4 * i + 2], geo[4 * i + 3], span_radius);
+  int first = get_global_id(0) * BK_NORM_RUN;
+  if (first >= n) return;
+  bk_norm_run(L, geo, nrm, first, n - first < BK_NORM_RUN ? n - first : BK_NORM_RUN, span_radius);
 }
 
 /* One work-item per output stripe of `sh` rows, stripes first_stripe + id;

@@ -201,7 +201,7 @@ std::vector<float> Lens::block(int width, int height) const {
   std::vector<float> outline = outline_polygon(L.data());
   L[BK_L_NOUT] = (float)(outline.size() / 2);
   for (size_t i = 0; i < outline.size(); ++i) L[BK_L_OUT + i] = outline[i];
-  const int class_max[BK_RING_CLASSES] = {3, 6, 12, BK_MAX_RINGS};
+  const int class_max[BK_RING_CLASSES] = {3, 6, 10, 16};
   for (int c = 0; c < BK_RING_CLASSES; ++c) {
     far.write_rings(&L[BK_L_RFAR + c * BK_R_SIZE], kRingTolerance, class_max[c]);
     near.write_rings(&L[BK_L_RNEAR + c * BK_R_SIZE], kRingTolerance, class_max[c]);

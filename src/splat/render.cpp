@@ -56,32 +56,35 @@ int LayerPlan::layer_of(float R) const {
 
 LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned char>& valid, int max_layers) {
   LayerPlan plan;
-  std::vector<float> v;
-  v.reserve(R.size());
-  for (size_t i = 0; i < R.size(); ++i)
-    if (valid[i]) v.push_back(R[i]);
-  if (v.empty() || max_layers <= 1) {
+  if (max_layers <= 1) {
     plan.upper = {INFINITY};
     return plan;
   }
-  std::sort(v.begin(), v.end());
-  // intervals [lo, hi) on the sorted radii
+  // histogram of signed radii in 1/32 px bins (no sort of the whole frame)
+  float lo = INFINITY, hi = -INFINITY;
+  for (size_t i = 0; i < R.size(); ++i)
+    if (valid[i]) { lo = std::min(lo, R[i]); hi = std::max(hi, R[i]); }
+  if (!(lo <= hi)) {
+    plan.upper = {INFINITY};
+    return plan;
+  }
+  const float bin = 1.f / 32;
+  const long nb = (long)std::floor((hi - lo) / bin) + 1;
+  std::vector<unsigned char> occ(nb, 0);
+  for (size_t i = 0; i < R.size(); ++i)
+    if (valid[i]) occ[std::min(nb - 1, (long)((R[i] - lo) / bin))] = 1;
+  // intervals [start, end): a layer starts at the first occupied radius a
   std::vector<std::pair<float, float>> iv;
-  size_t i = 0;
-  while (i < v.size()) {
-    float a = v[i], hi;
-    if (std::fabs(a) < 1.f) hi = 1.f;                        // in-focus layer
-    else if (a > 0) hi = a + std::max(2.f, 0.5f * a);        // far side grows outward
-    else {                                                   // near side: |R| shrinks toward focus
-      float m = -a;
-      hi = -(m - std::max(2.f, 0.5f * m / 1.5f));            // the same width measured at the outer end
-      hi = std::min(hi, -1.f);
-      if (hi <= a) hi = std::nextafter(a, INFINITY);
-    }
-    size_t j = std::upper_bound(v.begin() + i, v.end(), std::nextafter(hi, -INFINITY)) - v.begin();
-    j = std::max(j, i + 1);
-    iv.push_back({a, hi});
-    i = j;
+  long b = 0;
+  while (b < nb) {
+    if (!occ[b]) { ++b; continue; }
+    float a = lo + b * bin, end;
+    if (std::fabs(a) < 1.f) end = 1.f;                       // the in-focus layer
+    else if (a > 0) end = a + std::max(2.f, 0.5f * a);       // far side: half the radius outward
+    else end = std::min(-1.f, a + std::max(2.f, -a / 3.f));  // near side: a third toward focus
+    iv.push_back({a, end});
+    long nbi = (long)std::ceil((end - lo) / bin);
+    b = std::max(b + 1, nbi);
   }
   // too many: merge the neighbours whose union is narrowest
   while ((int)iv.size() > max_layers) {
@@ -100,7 +103,7 @@ LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned ch
 
 namespace {
 
-Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int max_layers,
+Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int max_layers, int threads,
                   RenderStats& st) {
   Particles P;
   P.w = in.width;
@@ -117,10 +120,21 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
     bool ok = std::isfinite(c[0]) && std::isfinite(c[1]) && std::isfinite(c[2]) && std::isfinite(c[3]);
     valid[p] = ok;
     if (!ok) ++st.invalid_color;
-    double r = cam.radius_px(in.z[p], in.full_width);
-    if (std::fabs(r) >= cam.max_radius) ++st.clamped;
-    R[p] = (float)r;
-    if (ok) st.max_radius = std::max(st.max_radius, (double)std::fabs(R[p]));
+  }
+  std::vector<double> row_max(P.h, 0.0);
+  std::vector<long> row_clamped(P.h, 0);
+  parallel_for(P.h, threads, [&](int y, int) {
+    for (int x = 0; x < P.w; ++x) {
+      size_t p = (size_t)y * P.w + x;
+      double r = cam.radius_px(in.z[p], in.full_width);
+      if (std::fabs(r) >= cam.max_radius) ++row_clamped[y];
+      R[p] = (float)r;
+      if (valid[p]) row_max[y] = std::max(row_max[y], std::fabs(r));
+    }
+  });
+  for (int y = 0; y < P.h; ++y) {
+    st.clamped += row_clamped[y];
+    st.max_radius = std::max(st.max_radius, row_max[y]);
   }
   // NaN / Inf colour: take the mean of the valid pixels around (growing
   // windows up to 8 px), so nothing spreads as a black square; none found:
@@ -162,7 +176,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   P.geo.resize(4 * np);
   P.nrm.resize(np);
   P.lay.resize(np);
-  for (int gy = 0; gy < P.ph; ++gy)
+  parallel_for(P.ph, threads, [&](int gy, int) {
     for (int gx = 0; gx < P.pw; ++gx) {
       int x = std::clamp(gx - pad, 0, P.w - 1), y = std::clamp(gy - pad, 0, P.h - 1);
       size_t s = (size_t)y * P.w + x, p = (size_t)gy * P.pw + gx;
@@ -171,6 +185,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
       float ex, ey;
       // film position of the particle itself (outside the frame for the padding)
       float sq = bk_film_squeeze(P.L.data(), gx - pad + 0.5f, gy - pad + 0.5f, &ex, &ey);
+      if (sq == 1.f) { ex = 1.f; ey = 0.f; }  // no squeeze: the direction is moot (and runs share a norm)
       P.geo[4 * p] = R[s];
       P.geo[4 * p + 1] = sq;
       P.geo[4 * p + 2] = ex;
@@ -178,6 +193,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
       P.nrm[p] = valid[s] ? 1.f : 0.f;
       P.lay[p] = plan.layer_of(R[s]);
     }
+  });
   P.rowmax.assign(P.ph, 0);
   for (size_t p = 0; p < np; ++p) {
     if (P.nrm[p] == 0.f) continue;
@@ -196,10 +212,8 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
   double t0 = now_ms();
   parallel_for((n + 4095) / 4096, threads, [&](int chunk, int) {
     int e = std::min(n, (chunk + 1) * 4096);
-    for (int p = chunk * 4096; p < e; ++p)
-      if (P.nrm[p] != 0.f)
-        P.nrm[p] = bk_particle_norm2(P.L.data(), P.geo[4 * p], P.geo[4 * p + 1], P.geo[4 * p + 2],
-                                     P.geo[4 * p + 3], P.span_radius);
+    for (int p = chunk * 4096; p < e; p += BK_NORM_RUN)
+      bk_norm_run(P.L.data(), P.geo.data(), P.nrm.data(), p, std::min(BK_NORM_RUN, e - p), P.span_radius);
   });
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
@@ -241,14 +255,18 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(kn, 3, sizeof(int), &ni);
   set_arg(kn, 4, sizeof(float), &P.span_radius);
   size_t lsz = std::min<size_t>(64, rt.max_work_group());
-  size_t gsz = (np + lsz - 1) / lsz * lsz;
+  size_t runs = (np + BK_NORM_RUN - 1) / BK_NORM_RUN;
+  size_t gsz = (runs + lsz - 1) / lsz * lsz;
   BK_CL(clEnqueueNDRangeKernel(rt.queue(), kn, 1, nullptr, &gsz, &lsz, 0, nullptr, nullptr));
   BK_CL(clFinish(rt.queue()));
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
   // stripes in batches: each work-item owns one stripe and its scratch
   const int nstripes = (P.h + kStripe - 1) / kStripe;
-  const int batch = std::min(nstripes, 32);
+  // stripes in flight: two per compute unit (scratch memory grows with it)
+  cl_uint cus = 1;
+  clGetDeviceInfo(rt.device(), CL_DEVICE_MAX_COMPUTE_UNITS, sizeof cus, &cus, nullptr);
+  const int batch = std::min(nstripes, std::max(4, 2 * (int)cus));
   const size_t scratch = (size_t)P.nlayers * kStripe * 4 * (P.w + 1);
   ClBuffer bscr(rt.buffer(CL_MEM_READ_WRITE, scratch * batch * 4));
   cl_kernel ks = rt.kernel("bk_stripes");
@@ -303,7 +321,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   if (in.width <= 0 || in.height <= 0) throw Error("render: empty frame");
   cam.validate();
   lens.validate("lens");
-  Particles P = prepare(in, cam, lens, opt.max_layers, st);
+  Particles P = prepare(in, cam, lens, opt.max_layers, thread_count(opt.threads), st);
   P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
