@@ -43,6 +43,7 @@ int cmd_compare(int argc, char** argv) {
       {"--render-args", "", "'ARGS'", "added to every --method before its own arguments"},
       {"--out", "-o", "DIR", "report folder: report.html, results.csv, results.json, charts/, images/, runs/ (required)"},
       {"--spp", "", "N", "reference samples per pixel for scenes (default 64)"},
+      {"--pinhole-aa", "", "N", "N x N samples per pinhole pixel (default 8; the input's own aliasing is an error every method inherits)"},
       {"--independent", "", "", "independent lens samples for the reference (default: stratified)"},
       {"--seed", "", "S", "trace seed (default 0)"},
       {"--trace-args", "", "'ARGS'", "more bokeh trace arguments (lens flags...), part of the cache key"},
@@ -157,6 +158,8 @@ int cmd_compare(int argc, char** argv) {
   if (o.out_dir.empty()) throw UsageError("--out DIR is required");
   o.spp = args.integer("--spp", 64);
   o.stratified = !args.has("--independent");
+  o.pinhole_aa = args.integer("--pinhole-aa", 8);
+  if (o.pinhole_aa < 1 || o.pinhole_aa > 64) throw UsageError("--pinhole-aa must be in 1..64");
   {
     std::string s = args.get("--seed", "0");
     char* end = nullptr;

@@ -245,10 +245,10 @@ struct TraceResult {
 // hashes the bokeh executable, the scene file, every file it references and
 // the trace settings.
 TraceResult trace_cached(const CompareOptions& opt, const std::string& cache_dir, const std::string& scene,
-                         double fstop_override) {
+                         double fstop_override, bool want_pinhole) {
   TraceResult tr;
   std::vector<std::string> args = {opt.exe, "trace", scene, "--spp", std::to_string(opt.spp), "--seed",
-                                   std::to_string(opt.seed), "--variance"};
+                                   std::to_string(opt.seed), "--variance", "--pinhole-aa", std::to_string(opt.pinhole_aa)};
   if (opt.stratified) args.push_back("--stratified");
   if (!std::isnan(fstop_override)) {
     args.push_back("--f-stop");
@@ -279,13 +279,15 @@ TraceResult trace_cached(const CompareOptions& opt, const std::string& cache_dir
   std::string settings;
   for (size_t i = 3; i < args.size(); ++i) settings += (settings.empty() ? "" : " ") + args[i];
   h.add(settings);
-  key << "settings " << settings << "\n";
+  h.add(want_pinhole ? "pinhole+reference" : "reference");
+  key << "settings " << settings << (want_pinhole ? "" : " (reference only)") << "\n";
 
   fs::path entry = fs::path(cache_dir) / (safe(stem(scene)) + "-" + h.hex());
   tr.entry = entry.string();
-  tr.pinhole = (entry / "pinhole.exr").string();
+  tr.pinhole = want_pinhole ? (entry / "pinhole.exr").string() : "";
   tr.reference = (entry / "reference.exr").string();
-  if (!opt.no_cache && fs::exists(tr.pinhole) && fs::exists(tr.reference)) {
+  auto complete = [&] { return (!want_pinhole || fs::exists(tr.pinhole)) && fs::exists(tr.reference); };
+  if (!opt.no_cache && complete()) {
     tr.hit = true;
     return tr;
   }
@@ -301,7 +303,8 @@ TraceResult trace_cached(const CompareOptions& opt, const std::string& cache_dir
     return tr;
   }
   std::vector<std::string> run = args;
-  run.insert(run.begin() + 3, {"--pinhole", (tmp / "pinhole.exr").string(), "--reference", (tmp / "reference.exr").string()});
+  run.insert(run.begin() + 3, {"--reference", (tmp / "reference.exr").string()});
+  if (want_pinhole) run.insert(run.begin() + 3, {"--pinhole", (tmp / "pinhole.exr").string()});
   std::string log = (tmp / "trace.log").string();
   append_line(log, "$ " + joined(run));
   { std::ofstream k(tmp / "key.txt"); k << key.str(); }
@@ -320,7 +323,7 @@ TraceResult trace_cached(const CompareOptions& opt, const std::string& cache_dir
   if (ec) {
     // another run finished the same entry first: use it
     fs::remove_all(tmp, ec);
-    if (!(fs::exists(tr.pinhole) && fs::exists(tr.reference))) tr.error = "cannot store the trace in " + entry.string();
+    if (!complete()) tr.error = "cannot store the trace in " + entry.string();
   }
   return tr;
 }
@@ -391,10 +394,20 @@ void load_case(const CompareOptions& opt, CaseData& c, const CaseData* truth) {
     for (int k = 0; k < 3; ++k)
       if (e.name == std::string("var.") + "RGB"[k]) var[k] = &e.data;
   if (var[0] && var[1] && var[2]) {
-    double s = 0;
+    // the reference's own noise: the RMS standard error of its pixels, linear and
+    // through the tone map (a central difference over +-1 standard error)
+    double s = 0, st = 0;
     for (int k = 0; k < 3; ++k)
-      for (float v : *var[k]) s += std::isfinite(v) ? v : 0.0;
+      for (size_t i = 0; i < c.ref.pixels(); ++i) {
+        double v = (*var[k])[i];
+        if (!std::isfinite(v) || v < 0) continue;
+        s += v;
+        float x = c.ref.rgb[i * 3 + k], sd = (float)std::sqrt(v);
+        double d = 0.5 * (srgb_encode(x + sd) - srgb_encode(x - sd));
+        st += d * d;
+      }
     c.ref_noise_lin = std::sqrt(s / (3.0 * c.ref.pixels()));
+    c.ref_noise_tm = std::sqrt(st / (3.0 * c.ref.pixels()));
   }
 
   // the regions
@@ -441,10 +454,12 @@ void load_case(const CompareOptions& opt, CaseData& c, const CaseData* truth) {
   }
 }
 
-// A degraded copy of `base`'s input: depth edges blurred (sigma px, in 1/z so
-// that infinity mixes) or relative Gaussian noise on z. Written with the
-// input's colour and header.
-void write_degraded_input(const CaseData& base, const std::string& path, const std::string& axis, double level) {
+// A copy of `base`'s input for a sweep variant: depth edges blurred (sigma
+// px, in 1/z so that infinity mixes), relative Gaussian noise on z, or
+// (axis "coc") the same pixels with another f-number in the header.  Written
+// with the input's colour and header, depth as planar z.
+void write_variant_input(const CaseData& base, const std::string& path, const std::string& axis, double level,
+                         double fstop = kNaN) {
   ReadOptions ro;
   ro.keep_extra = false;
   RenderPass pass = read_pass(base.input, ro);
@@ -486,6 +501,7 @@ void write_degraded_input(const CaseData& base, const std::string& path, const s
   wo.source = &pass;
   for (auto& kv : base.attrs) wo.attributes[kv.first] = kv.second;
   wo.attributes[attr::kDepthMode] = "z";
+  if (!std::isnan(fstop)) wo.attributes[attr::kFStop] = num17(fstop);
   wo.attributes["bokeh:compare_variant"] = axis + "=" + num6(level);
   write_exr_atomic(path, w, h, ch, wo);
 }
@@ -671,7 +687,8 @@ int run_compare(const CompareOptions& opt_in) {
   if (n_trace) say("bokeh compare: preparing " + std::to_string(n_trace) + " scene(s) (cache " + cache_dir + ")");
   auto prepare = [&](CaseData& c, double fstop, const CaseData* truth) {
     if (c.traced) {
-      TraceResult tr = trace_cached(opt, cache_dir, c.scene_path, fstop);
+      const bool want_pinhole = c.base < 0;
+      TraceResult tr = trace_cached(opt, cache_dir, c.scene_path, fstop, want_pinhole);
       c.cache_entry = tr.entry;
       c.cache_hit = tr.hit;
       c.trace_s = tr.seconds;
@@ -680,8 +697,21 @@ int run_compare(const CompareOptions& opt_in) {
         warn(c.id + ": " + c.error);
         return;
       }
-      c.input = tr.pinhole;
       c.reference = tr.reference;
+      if (want_pinhole) {
+        c.input = tr.pinhole;
+      } else {
+        // the pinhole image does not depend on the f-number: the base's, with the new one in its header
+        const CaseData& base = *cases[c.base];
+        c.input = (fs::path(opt.out_dir) / "work" / "inputs" / (c.id + ".exr")).string();
+        try {
+          write_variant_input(base, c.input, "coc", c.level, fstop);
+        } catch (const Error& e) {
+          c.error = e.what();
+          warn(c.id + ": " + c.error);
+          return;
+        }
+      }
       char b[64];
       std::snprintf(b, sizeof b, "%.1f s", tr.seconds);
       say("  [" + std::to_string(++traced_done) + "] " + c.id + ": " + (tr.hit ? "cached" : std::string("traced in ") + b) +
@@ -737,7 +767,7 @@ int run_compare(const CompareOptions& opt_in) {
         c.reference = base.reference;
         c.input = (fs::path(opt.out_dir) / "work" / "inputs" / (c.id + ".exr")).string();
         try {
-          write_degraded_input(base, c.input, c.axis, c.level);
+          write_variant_input(base, c.input, c.axis, c.level);
         } catch (const Error& e) {
           c.error = e.what();
           return;

@@ -37,6 +37,7 @@ struct CompareOptions {
 
   // tracing (scene inputs)
   int spp = 64;
+  int pinhole_aa = 8;                   // bokeh trace --pinhole-aa: N x N samples per pinhole pixel
   bool stratified = true;
   unsigned long long seed = 0;
   std::string trace_args;               // extra `bokeh trace` arguments (part of the cache key)

@@ -143,6 +143,9 @@ def main():
             for f in [f for f in fails if f["scene"] == sc]:
                 xs = list(range(len(f["levels"])))
                 ys = [v if v is not None else float("nan") for v in f["values"]]
+                if f["method"].startswith("("):
+                    ax.plot(xs, ys, ls="--", color="grey", lw=1, label=f["method"])
+                    continue
                 ax.plot(xs, ys, marker="o", ms=3, color=colors.get(f["method"], "k"), label=f["method"])
                 for x, st in zip(xs, f["status"]):
                     if st != "ok":

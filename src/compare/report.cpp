@@ -332,7 +332,33 @@ std::vector<FailRow> fail_table(const Report& r) {
         }
         per.insert(per.begin(), std::move(all));
       }
+      // the reference's noise at each level, for rmse_tm and rmse_lin: errors near it are noise
+      if (mi == 0 && (mc->name == std::string("rmse_tm") || mc->name == std::string("rmse_lin"))) {
+        const bool tm = mc->name == std::string("rmse_tm");
+        std::vector<FailRow> noise;
+        for (auto& f : per) {
+          FailRow n;
+          n.axis = axis;
+          n.scene = f.scene;
+          n.method = "(reference noise)";
+          n.levels = f.levels;
+          for (double L : f.levels) {
+            double v = kNaN;
+            int cnt = 0;
+            for (auto& c : *r.cases)
+              if (c->axis == axis && c->level == L && (f.scene == "all (mean)" || c->scene == f.scene)) {
+                double x = tm ? c->ref_noise_tm : c->ref_noise_lin;
+                if (!std::isnan(x)) v = (cnt ? v : 0) + x, ++cnt;
+              }
+            n.values.push_back(cnt ? v / cnt : kNaN);
+            n.level_status.push_back("ok");
+          }
+          noise.push_back(std::move(n));
+        }
+        for (auto& n : noise) out.push_back(std::move(n));
+      }
       for (auto& f : per) {
+        if (f.method == "(reference noise)") continue;
         double v0 = f.values.empty() ? kNaN : f.values[0];
         for (size_t k = 0; k < f.levels.size(); ++k) {
           std::string L = fmt(f.levels[k]);
@@ -411,7 +437,7 @@ void write_csv(const Report& r, const std::string& path, bool sweep) {
   std::ofstream f(path + ".tmp");
   f << "scene,case,axis,level,method,kind,status,message,time_ms,time_min_ms,time_max_ms,runs,internal_ms,peak_rss_mib";
   for (auto& mc : metric_columns()) f << "," << mc.name;
-  f << ",hl_count,nonfinite,layers,max_coc_px,band_fraction,ref_noise_rmse_lin,width,height,args\n";
+  f << ",hl_count,nonfinite,layers,max_coc_px,band_fraction,ref_noise_rmse_lin,ref_noise_rmse_tm,width,height,args\n";
   for (auto& row : *r.rows) {
     const CaseData& c = case_of(r, row);
     if (c.axis.empty() == sweep) continue;
@@ -422,7 +448,7 @@ void write_csv(const Report& r, const std::string& path, bool sweep) {
       << "," << fmt(row.internal_time_ms) << "," << fmt(row.peak_rss_mib, 4);
     for (auto& mc : metric_columns()) f << "," << fmt(mc.get(row));
     f << "," << row.m.hl_count << "," << row.nonfinite << "," << row.layers << "," << fmt(c.max_coc, 4) << ","
-      << fmt(c.band_fraction, 4) << "," << fmt(c.ref_noise_lin) << "," << c.width << "," << c.height << ","
+      << fmt(c.band_fraction, 4) << "," << fmt(c.ref_noise_lin) << "," << fmt(c.ref_noise_tm) << "," << c.width << "," << c.height << ","
       << csv_field(m.args) << "\n";
   }
   f.close();
@@ -461,7 +487,7 @@ void write_tables(Report& r) {
                          {"cache_entry", c->cache_entry}, {"trace_s", c->trace_s}, {"width", c->width},
                          {"height", c->height}, {"max_coc_px", num_json(c->max_coc)},
                          {"band_fraction", num_json(c->band_fraction)}, {"highlights", c->n_highlights},
-                         {"isolated_highlights", c->n_isolated}, {"ref_noise_rmse_lin", num_json(c->ref_noise_lin)},
+                         {"isolated_highlights", c->n_isolated}, {"ref_noise_rmse_lin", num_json(c->ref_noise_lin)}, {"ref_noise_rmse_tm", num_json(c->ref_noise_tm)},
                          {"peak", c->ctx ? num_json(c->ctx->peak) : nlohmann::json(nullptr)}};
     if (c->has_camera)
       cj["camera"] = {{"focal_length_mm", c->cam.focal_mm}, {"f_stop", c->cam.fstop},
@@ -623,8 +649,9 @@ void write_html(Report& r) {
     }
     h << c.width << "x" << c.height << ", max sprite radius " << cell(c.max_coc, 3) << " px, edge band "
       << cell(100 * c.band_fraction, 3) << "% of the frame, " << c.n_highlights << " highlight(s) (" << c.n_isolated
-      << " isolated), linear peak " << cell(c.ctx->peak, 4) << ", reference noise (linear RMS standard error) "
-      << cell(c.ref_noise_lin, 3) << "</p>\n";
+      << " isolated), linear peak " << cell(c.ctx->peak, 4)
+      << ", reference noise (RMS standard error of its pixels; an upper bound for stratified samples): linear "
+      << cell(c.ref_noise_lin, 3) << ", tone-mapped " << cell(c.ref_noise_tm, 3) << "</p>\n";
     h << img_tag(out + "/charts/chart_" + c.id + ".png", "error against time, " + c.id, "chart") << "\n";
     std::vector<const RunRow*> rows;
     for (auto* row : main_rows)

@@ -39,7 +39,9 @@ struct CaseData {
   double max_coc = kNaN;    // max |signed sprite radius| over the frame, px
   double band_fraction = kNaN;
   int n_highlights = 0, n_isolated = 0;
-  double ref_noise_lin = kNaN;  // sqrt(mean var) of the reference (from its var.* channels)
+  double ref_noise_lin = kNaN;  // sqrt(mean var) of the reference (from its var.* channels; an upper
+                                //   bound when stratified: the variance estimate assumes independent samples)
+  double ref_noise_tm = kNaN;   // the same through the tone map
   std::map<std::string, std::string> placeholders;
 };
 
