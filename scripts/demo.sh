@@ -11,6 +11,6 @@ mkdir -p out
 # the flags below refocus it and pick another lens
 ./build/bokeh render samples/passes/composition.exr -o out/demo.exr --preview out/demo.png --runstats
 ./build/bokeh render samples/passes/composition.exr -o out/demo_refocus.exr --preview out/demo_refocus.png \
-  --focus-distance 6 --f-stop 1.4 --preset mirror
+  --focus-distance 1.25 --f-stop 2 --preset hexagon
 echo "demo: wrote out/demo.exr + out/demo.png (the camera and lens in the pass's header: vintage, f/1.4, focus 2 m)"
-echo "      and out/demo_refocus.exr + .png (refocused to 6 m through a mirror lens)"
+echo "      and out/demo_refocus.exr + .png (refocused on the fence at 1.25 m, f/2, six blades)"
