@@ -262,12 +262,13 @@ BK_FN void bk_norm_run(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_G
 }
 
 /* One output stripe: rows [y0, y0 + sh) of the width x height frame.
- * Particles live on the pw x ph grid (the frame padded by `pad`); rowmax[gy]
- * is the largest footprint of particle row gy and rmax the largest overall.
+ * Particles live on ngrids pw x ph grids (the frame padded by `pad`; grid 1
+ * holds the hidden-background particles, docs/renderer.md); rowmax[grid * ph
+ * + gy] is the largest footprint of a particle row, rmax the largest overall.
  * D is this stripe's scratch: nlayers * sh * (width + 1) * 4 floats. */
 BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLOBAL const float* geo,
                      BK_GLOBAL const float* nrm, BK_GLOBAL const int* lay, BK_GLOBAL const int* rowmax,
-                     int pw, int ph, int pad, int width, int height, int nlayers, int rmax,
+                     int pw, int ph, int pad, int ngrids, int width, int height, int nlayers, int rmax,
                      float span_radius, int y0, int sh, BK_GLOBAL float* D, BK_GLOBAL float* out) {
   if (y0 + sh > height) sh = height - y0;
   const int rstride = 4 * (width + 1);
@@ -277,13 +278,15 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   int g0 = y0 + pad - rmax, g1 = y0 + sh - 1 + pad + rmax;
   if (g0 < 0) g0 = 0;
   if (g1 > ph - 1) g1 = ph - 1;
+  /* grid 0: the pixels; grid 1 (when present): hidden-background particles */
+  for (int grid = 0; grid < ngrids; ++grid)
   for (int gy = g0; gy <= g1; ++gy) {
-    int reach = rowmax[gy];
+    int reach = rowmax[grid * ph + gy];
     /* sprite rows dy = (output row + pad) - gy that fall in the stripe */
     int lo = y0 + pad - gy, hi = y0 + sh - 1 + pad - gy;
     if (lo > reach || hi < -reach) continue;
     for (int gx = 0; gx < pw; ++gx) {
-      int p = gy * pw + gx;
+      int p = (grid * ph + gy) * pw + gx;
       float n = nrm[p];
       if (n == 0.0f) continue;
       float R = geo[4 * p];

@@ -17,15 +17,15 @@ __kernel void bk_norm(__constant const float* L, __global const float* geo,
 __kernel void bk_stripes(__constant const float* L, __global const float* col,
                          __global const float* geo, __global const float* nrm,
                          __global const int* lay, __global const int* rowmax,
-                         int pw, int ph, int pad, int width, int height, int nlayers, int rmax,
-                         float span_radius, int sh, int first_stripe, int nstripes,
+                         int pw, int ph, int pad, int ngrids, int width, int height, int nlayers,
+                         int rmax, float span_radius, int sh, int first_stripe, int nstripes,
                          __global float* scratch, __global float* out) {
   int id = get_global_id(0);
   if (id >= nstripes) return;
   int y0 = (first_stripe + id) * sh;
   if (y0 >= height) return;
   __global float* D = scratch + (size_t)id * nlayers * sh * 4 * (width + 1);
-  bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, width, height, nlayers, rmax, span_radius,
+  bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nlayers, rmax, span_radius,
             y0, sh, D, out);
 }
 

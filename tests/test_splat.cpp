@@ -269,3 +269,32 @@ TEST(Layers, CountFollowsDepthClusters) {
   for (int i = 1; i < 1000; ++i) EXPECT_LE(ramp.layer_of(R[i - 1]), ramp.layer_of(R[i]));  // front to back
   EXPECT_EQ(plan_layers(R, valid, 1).count(), 1);
 }
+
+// A blurred foreground square over a sharp background: inside the square's
+// silhouette near its edge, the background it hid in the pinhole image must
+// show through the foreground's blur.  Without the fill the background layer
+// is empty there and the edge goes darker than either surface (a dark ring).
+TEST(Occlusion, HiddenBackgroundShowsThroughBlurredForegroundEdge) {
+  const int w = 160, h = 160;
+  Camera cam = bt::artist_camera();
+  float zfg = (float)bt::depth_for_radius(cam, -10.0, w);
+  bt::Frame f(w, h, (float)cam.focus, 1.0f, 1.0f, 1.0f);  // sharp white background
+  for (int y = 50; y < 110; ++y)
+    for (int x = 50; x < 110; ++x) f.set(x, y, 0.2f, 0.2f, 0.2f, zfg);
+  auto row_min = [&](bool fill) {
+    RenderOptions o;
+    o.path = RenderOptions::Path::Cpu;
+    o.fill_hidden = fill;
+    RenderStats st;
+    auto img = render_frame(f.input(), cam, Lens(), o, &st);
+    double m = 1e9;
+    for (int x = 30; x < 130; ++x) m = std::min(m, (double)img[4 * (80 * w + x)]);
+    return std::make_pair(m, st.hidden);
+  };
+  auto filled = row_min(true), bare = row_min(false);
+  std::printf("darkest pixel across the edge: filled %.3f (%ld hidden particles), unfilled %.3f (fg 0.2, bg 1)\n",
+              filled.first, filled.second, bare.first);
+  EXPECT_GT(filled.second, 0);
+  EXPECT_GT(filled.first, 0.2 - 0.01);  // never darker than the foreground itself
+  EXPECT_LT(bare.first, 0.15);          // the artefact the fill removes
+}

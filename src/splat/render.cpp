@@ -21,7 +21,7 @@ double now_ms() {
 }
 
 struct Particles {
-  int w = 0, h = 0, pw = 0, ph = 0, pad = 0, nbx = 0, nby = 0, rmax = 0, nlayers = 1;
+  int w = 0, h = 0, pw = 0, ph = 0, pad = 0, nbx = 0, nby = 0, rmax = 0, nlayers = 1, ngrids = 1;
   std::vector<float> L, col, geo, nrm, bmax;
   std::vector<int> lay, rowmax;
   float span_radius = 3.f;
@@ -103,8 +103,125 @@ LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned ch
 
 namespace {
 
+// Hidden background (docs/renderer.md): for each layer, front to back, a
+// pull pyramid of its particles at quarter resolution; a pixel whose own
+// particle is nearer gets one hidden particle of the first layer behind it
+// that has particles within reach (the cell distance at which the pyramid
+// finds them is at most the larger blur radius of the two, + 8 px) and that
+// fills at least a tenth of that neighbourhood (a surface continuing behind
+// the occluder, not a small object beside it): the layer's local mean colour,
+// alpha and radius, scaled by the own particle's alpha (what it hides).  Grid 1 of the particle arrays holds them.
+void add_hidden_background(Particles& P, const float* rgba, const std::vector<float>& R,
+                           const std::vector<unsigned char>& valid, const LayerPlan& plan, int threads,
+                           RenderStats& st) {
+  const int w = P.w, h = P.h, cs = 4;
+  const int cw = (w + cs - 1) / cs, chh = (h + cs - 1) / cs;
+  std::vector<int> own(w * h);
+  for (int i = 0; i < w * h; ++i) own[i] = valid[i] ? plan.layer_of(R[i]) : -1;
+  // hidden particle per pixel: colour, R, layer (-1 none)
+  std::vector<float> hc((size_t)w * h * 4, 0.f), hr((size_t)w * h, 0.f);
+  std::vector<int> hl((size_t)w * h, -1);
+  long count = 0;
+  for (int l = 1; l < P.nlayers; ++l) {
+    // level 0: sums per 4x4 cell of this layer's particles (rgba, R, count)
+    std::vector<std::vector<float>> lev;
+    std::vector<int> lw, lh;
+    std::vector<float> base((size_t)cw * chh * 6, 0.f);
+    bool any = false, need = false;
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) {
+        size_t i = (size_t)y * w + x;
+        if (own[i] >= 0 && own[i] < l && hl[i] < 0) need = true;
+        if (own[i] != l) continue;
+        float* b = &base[((size_t)(y / cs) * cw + x / cs) * 6];
+        for (int k = 0; k < 4; ++k) b[k] += rgba[4 * i + k];
+        b[4] += R[i];
+        b[5] += 1.f;
+        any = true;
+      }
+    if (!any || !need) continue;
+    lev.push_back(std::move(base));
+    lw.push_back(cw);
+    lh.push_back(chh);
+    while (lw.back() > 1 || lh.back() > 1) {
+      int pw2 = (lw.back() + 1) / 2, ph2 = (lh.back() + 1) / 2;
+      std::vector<float> up((size_t)pw2 * ph2 * 6, 0.f);
+      const auto& dn = lev.back();
+      for (int y = 0; y < lh.back(); ++y)
+        for (int x = 0; x < lw.back(); ++x)
+          for (int k = 0; k < 6; ++k) up[((size_t)(y / 2) * pw2 + x / 2) * 6 + k] += dn[((size_t)y * lw.back() + x) * 6 + k];
+      lev.push_back(std::move(up));
+      lw.push_back(pw2);
+      lh.push_back(ph2);
+    }
+    parallel_for(h, threads, [&](int y, int) {
+      for (int x = 0; x < w; ++x) {
+        size_t i = (size_t)y * w + x;
+        if (own[i] < 0 || own[i] >= l || hl[i] >= 0) continue;
+        // the finest level whose 3x3 neighbourhood around this pixel's cell holds particles
+        for (size_t k = 0; k < lev.size(); ++k) {
+          int cx = (x / cs) >> k, cy = (y / cs) >> k;
+          double a[6] = {0, 0, 0, 0, 0, 0};
+          for (int dy = -1; dy <= 1; ++dy)
+            for (int dx = -1; dx <= 1; ++dx) {
+              int qx = cx + dx, qy = cy + dy;
+              if (qx < 0 || qy < 0 || qx >= lw[k] || qy >= lh[k]) continue;
+              const float* c = &lev[k][((size_t)qy * lw[k] + qx) * 6];
+              for (int j = 0; j < 6; ++j) a[j] += c[j];
+            }
+          if (a[5] <= 0) continue;
+          double dist = (double)cs * (1 << k);
+          double Rl = a[4] / a[5];
+          // only a layer that surrounds the occluder (a surface continuing behind
+          // it), not a small object beside it: at least a tenth of the
+          // neighbourhood must be this layer's (a 1.5 px light in 12 x 12 px is 5%)
+          double area = 9.0 * cs * cs * (double)(1 << k) * (1 << k);
+          if (a[5] < 0.1 * area) continue;
+          // too far to matter here: the background shows within the occluder's
+          // blur of its edge, and the background's own blur reaches as far under it
+          if (dist > std::max(std::fabs(Rl), (double)std::fabs(R[i])) + 8.0) break;
+          // what the pixel's own particle hides: as much as it covers (its alpha)
+          float cover = std::clamp(rgba[4 * i + 3], 0.f, 1.f);
+          if (cover <= 0.f) break;
+          for (int j = 0; j < 4; ++j) hc[4 * i + j] = (float)(a[j] / a[5]) * cover;
+          hr[i] = (float)Rl;
+          hl[i] = l;
+          break;
+        }
+      }
+    });
+  }
+  for (int i = 0; i < w * h; ++i) count += hl[i] >= 0;
+  st.hidden = count;
+  if (count == 0) return;
+  // grid 1, padded like grid 0
+  const size_t np = (size_t)P.pw * P.ph;
+  P.ngrids = 2;
+  P.col.resize(8 * np, 0.f);
+  P.geo.resize(8 * np, 0.f);
+  P.nrm.resize(2 * np, 0.f);
+  P.lay.resize(2 * np, 0);
+  parallel_for(P.ph, threads, [&](int gy, int) {
+    for (int gx = 0; gx < P.pw; ++gx) {
+      int x = std::clamp(gx - P.pad, 0, w - 1), y = std::clamp(gy - P.pad, 0, h - 1);
+      size_t s = (size_t)y * w + x, p = np + (size_t)gy * P.pw + gx;
+      if (hl[s] < 0) continue;
+      for (int k = 0; k < 4; ++k) P.col[4 * p + k] = hc[4 * s + k];
+      float ex, ey;
+      float sq = bk_film_squeeze(P.L.data(), gx - P.pad + 0.5f, gy - P.pad + 0.5f, &ex, &ey);
+      if (sq == 1.f) { ex = 1.f; ey = 0.f; }
+      P.geo[4 * p] = hr[s];
+      P.geo[4 * p + 1] = sq;
+      P.geo[4 * p + 2] = ex;
+      P.geo[4 * p + 3] = ey;
+      P.nrm[p] = 1.f;
+      P.lay[p] = hl[s];
+    }
+  });
+}
+
 Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int max_layers, int threads,
-                  RenderStats& st) {
+                  bool fill_hidden, RenderStats& st) {
   Particles P;
   P.w = in.width;
   P.h = in.height;
@@ -194,10 +311,11 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
       P.lay[p] = plan.layer_of(R[s]);
     }
   });
-  P.rowmax.assign(P.ph, 0);
-  for (size_t p = 0; p < np; ++p) {
+  if (fill_hidden && P.nlayers > 1) add_hidden_background(P, rgba, R, valid, plan, threads, st);
+  P.rowmax.assign((size_t)P.ph * P.ngrids, 0);
+  for (size_t p = 0; p < (size_t)np * P.ngrids; ++p) {
     if (P.nrm[p] == 0.f) continue;
-    int y = (int)(p / P.pw);
+    int y = (int)(p / P.pw);  // grid * ph + row
     int fp = bk_footprint(P.geo[4 * p]);
     P.rowmax[y] = std::max(P.rowmax[y], fp);
     P.rmax = std::max(P.rmax, fp);
@@ -208,7 +326,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
 constexpr int kStripe = 32;
 
 void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats& st) {
-  const int n = P.pw * P.ph;
+  const int n = P.pw * P.ph * P.ngrids;
   double t0 = now_ms();
   parallel_for((n + 4095) / 4096, threads, [&](int chunk, int) {
     int e = std::min(n, (chunk + 1) * 4096);
@@ -226,7 +344,8 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
     auto& D = bufs[worker];
     if (D.size() < scratch) D.resize(scratch);
     bk_stripe(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.rowmax.data(), P.pw, P.ph,
-              P.pad, P.w, P.h, P.nlayers, P.rmax, P.span_radius, si * kStripe, kStripe, D.data(), out.data());
+              P.pad, P.ngrids, P.w, P.h, P.nlayers, P.rmax, P.span_radius, si * kStripe, kStripe, D.data(),
+              out.data());
     prog.update(++done);
   });
   prog.finish();
@@ -238,7 +357,7 @@ void set_arg(cl_kernel k, int i, size_t sz, const void* v) {
 }
 
 void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats& st) {
-  const size_t n = (size_t)P.w * P.h, np = (size_t)P.pw * P.ph;
+  const size_t n = (size_t)P.w * P.h, np = (size_t)P.pw * P.ph * P.ngrids;
   double t0 = now_ms();
   ClBuffer bL(rt.buffer(CL_MEM_READ_ONLY, P.L.size() * 4, P.L.data()));
   ClBuffer bcol(rt.buffer(CL_MEM_READ_ONLY, P.col.size() * 4, P.col.data()));
@@ -263,31 +382,33 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   st.ms_norm = t1 - t0;
   // stripes in batches: each work-item owns one stripe and its scratch
   const int nstripes = (P.h + kStripe - 1) / kStripe;
-  // stripes in flight: two per compute unit (scratch memory grows with it)
+  // stripes in flight: enough to balance the compute units, within 512 MB of scratch
   cl_uint cus = 1;
   clGetDeviceInfo(rt.device(), CL_DEVICE_MAX_COMPUTE_UNITS, sizeof cus, &cus, nullptr);
-  const int batch = std::min(nstripes, std::max(4, 2 * (int)cus));
+  const size_t per = (size_t)P.nlayers * kStripe * 4 * (P.w + 1) * sizeof(float);
+  int batch = std::min(nstripes, std::max(16, 4 * (int)cus));
+  batch = std::max(1, std::min<int>(batch, (int)((512u << 20) / per)));
   const size_t scratch = (size_t)P.nlayers * kStripe * 4 * (P.w + 1);
   ClBuffer bscr(rt.buffer(CL_MEM_READ_WRITE, scratch * batch * 4));
   cl_kernel ks = rt.kernel("bk_stripes");
-  int args_i[7] = {P.pw, P.ph, P.pad, P.w, P.h, P.nlayers, P.rmax};
+  int args_i[8] = {P.pw, P.ph, P.pad, P.ngrids, P.w, P.h, P.nlayers, P.rmax};
   set_arg(ks, 0, sizeof(cl_mem), bL.ptr());
   set_arg(ks, 1, sizeof(cl_mem), bcol.ptr());
   set_arg(ks, 2, sizeof(cl_mem), bgeo.ptr());
   set_arg(ks, 3, sizeof(cl_mem), bnrm.ptr());
   set_arg(ks, 4, sizeof(cl_mem), blay.ptr());
   set_arg(ks, 5, sizeof(cl_mem), browmax.ptr());
-  for (int i = 0; i < 7; ++i) set_arg(ks, 6 + i, sizeof(int), &args_i[i]);
-  set_arg(ks, 13, sizeof(float), &P.span_radius);
+  for (int i = 0; i < 8; ++i) set_arg(ks, 6 + i, sizeof(int), &args_i[i]);
+  set_arg(ks, 14, sizeof(float), &P.span_radius);
   int sh = kStripe;
-  set_arg(ks, 14, sizeof(int), &sh);
-  set_arg(ks, 17, sizeof(cl_mem), bscr.ptr());
-  set_arg(ks, 18, sizeof(cl_mem), bout.ptr());
+  set_arg(ks, 15, sizeof(int), &sh);
+  set_arg(ks, 18, sizeof(cl_mem), bscr.ptr());
+  set_arg(ks, 19, sizeof(cl_mem), bout.ptr());
   Progress prog("render (opencl)", nstripes);
   for (int first = 0; first < nstripes; first += batch) {
     int cnt = std::min(batch, nstripes - first);
-    set_arg(ks, 15, sizeof(int), &first);
-    set_arg(ks, 16, sizeof(int), &cnt);
+    set_arg(ks, 16, sizeof(int), &first);
+    set_arg(ks, 17, sizeof(int), &cnt);
       size_t g = (size_t)cnt, l = 1;
     BK_CL(clEnqueueNDRangeKernel(rt.queue(), ks, 1, nullptr, &g, &l, 0, nullptr, nullptr));
     BK_CL(clFinish(rt.queue()));
@@ -321,7 +442,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   if (in.width <= 0 || in.height <= 0) throw Error("render: empty frame");
   cam.validate();
   lens.validate("lens");
-  Particles P = prepare(in, cam, lens, opt.max_layers, thread_count(opt.threads), st);
+  Particles P = prepare(in, cam, lens, opt.max_layers, thread_count(opt.threads), opt.fill_hidden, st);
   P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;

@@ -35,6 +35,8 @@ struct RenderOptions {
   // evaluated pixel by pixel (O(R^2)).
   float span_radius = 0.5f;
   bool exact = false;
+  // Fill the background hidden behind nearer layers (docs/renderer.md).
+  bool fill_hidden = true;
 };
 
 struct RenderStats {
@@ -44,6 +46,7 @@ struct RenderStats {
   std::vector<float> layer_upper;
   long invalid_color = 0;       // NaN / Inf colour pixels (spread as nothing, filled around)
   long clamped = 0;             // radii clamped to the camera's max radius
+  long hidden = 0;              // hidden-background particles added
   double max_radius = 0;
   double ms_prepare = 0, ms_norm = 0, ms_gather = 0, ms_total = 0;
 };
