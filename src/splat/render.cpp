@@ -103,14 +103,16 @@ LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned ch
 
 namespace {
 
-// Hidden background (docs/renderer.md): for each layer, front to back, a
+// Hidden background (docs/renderer.md): for each layer, back to front, a
 // pull pyramid of its particles at quarter resolution; a pixel whose own
-// particle is nearer gets one hidden particle of the first layer behind it
+// particle is nearer gets one hidden particle of the rear-most layer behind it
 // that has particles within reach (the cell distance at which the pyramid
 // finds them is at most the larger blur radius of the two, + 8 px) and that
 // fills at least a tenth of that neighbourhood (a surface continuing behind
 // the occluder, not a small object beside it): the layer's local mean colour,
 // alpha and radius, scaled by the own particle's alpha (what it hides).  Grid 1 of the particle arrays holds them.
+constexpr float kFillCap = 2.0f;
+
 void add_hidden_background(Particles& P, const float* rgba, const std::vector<float>& R,
                            const std::vector<unsigned char>& valid, const LayerPlan& plan, int threads,
                            RenderStats& st) {
@@ -122,7 +124,9 @@ void add_hidden_background(Particles& P, const float* rgba, const std::vector<fl
   std::vector<float> hc((size_t)w * h * 4, 0.f), hr((size_t)w * h, 0.f);
   std::vector<int> hl((size_t)w * h, -1);
   long count = 0;
-  for (int l = 1; l < P.nlayers; ++l) {
+  // rear-most layers first: where several surfaces could be behind an occluder,
+  // the farthest one present is the one it hides (occluders are in front)
+  for (int l = P.nlayers - 1; l >= 1; --l) {
     // level 0: sums per 4x4 cell of this layer's particles (rgba, R, count)
     std::vector<std::vector<float>> lev;
     std::vector<int> lw, lh;
@@ -134,7 +138,11 @@ void add_hidden_background(Particles& P, const float* rgba, const std::vector<fl
         if (own[i] >= 0 && own[i] < l && hl[i] < 0) need = true;
         if (own[i] != l) continue;
         float* b = &base[((size_t)(y / cs) * cw + x / cs) * 6];
-        for (int k = 0; k < 4; ++k) b[k] += rgba[4 * i + k];
+        // highlights are objects, not the surface that continues: cap what a
+        // pixel lends to the fill (kFillCap times its alpha)
+        float cap = kFillCap * std::max(rgba[4 * i + 3], 0.f);
+        for (int k = 0; k < 3; ++k) b[k] += std::min(rgba[4 * i + k], cap);
+        b[3] += rgba[4 * i + 3];
         b[4] += R[i];
         b[5] += 1.f;
         any = true;
