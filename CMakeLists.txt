@@ -41,7 +41,10 @@ add_library(bokeh_core STATIC
   src/lens/lens.cpp
   src/image/pass.cpp
   src/cl/cl.cpp
-  src/splat/render.cpp)
+  src/splat/render.cpp
+  src/pipeline/sequence.cpp
+  src/pipeline/aov.cpp
+  src/pipeline/file_camera.cpp)
 target_include_directories(bokeh_core PUBLIC ${CMAKE_SOURCE_DIR}/src ${CMAKE_SOURCE_DIR})
 target_link_libraries(bokeh_core PUBLIC OpenCL::OpenCL OpenImageIO::OpenImageIO nlohmann_json::nlohmann_json
                                         Threads::Threads bokeh_kernels)

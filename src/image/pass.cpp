@@ -1,11 +1,13 @@
 #include "image/pass.h"
 
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <OpenImageIO/imageio.h>
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <ctime>
 #include <limits>
 #include <sstream>
 
@@ -34,6 +36,11 @@ RenderPass& RenderPass::operator=(RenderPass&& o) noexcept {
   rgba = std::move(o.rgba);
   has_alpha = o.has_alpha;
   for (int i = 0; i < 4; ++i) color_names[i] = std::move(o.color_names[i]);
+  for (int i = 0; i < 4; ++i) color_half[i] = o.color_half[i];
+  color_part = o.color_part;
+  depth_part = o.depth_part;
+  parts = std::move(o.parts);
+  compression = std::move(o.compression);
   depth = std::move(o.depth);
   depth_name = std::move(o.depth_name);
   depth_source = std::move(o.depth_source);
@@ -215,11 +222,12 @@ RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
   if (rp.width <= 0 || rp.height <= 0) throw Error(path + ": empty image");
   rp.has_alpha = cr[3] != nullptr;
   for (int i = 0; i < 4; ++i) rp.color_names[i] = cr[i] ? cr[i]->name : "";
+  for (int i = 0; i < 4; ++i) rp.color_half[i] = cr[i] && cr[i]->half;
+  rp.color_part = cr[0]->part;
+  for (auto& sp : fi.parts) rp.parts.push_back({sp.get_string_attribute("name", ""), sp.width, sp.height, sp.x, sp.y});
+  rp.compression = csp.get_string_attribute("compression", "");
   rp.metadata = new OIIO::ParamValueList(csp.extra_attribs);
-  for (const auto& pv : csp.extra_attribs)
-    if (pv.type() == OIIO::TypeDesc::STRING) rp.attributes[pv.name().string()] = pv.get_string();
-    else if (pv.type() == OIIO::TypeDesc::FLOAT || pv.type() == OIIO::TypeDesc::INT)
-      rp.attributes[pv.name().string()] = pv.get_string();
+  for (const auto& pv : csp.extra_attribs) rp.attributes[pv.name().string()] = pv.get_string(1 << 20);
 
   // depth: explicit file, or this file
   const size_t npix = (size_t)rp.width * rp.height;
@@ -248,6 +256,7 @@ RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
   }
   rp.depth_name = dref->name;
   rp.depth_half = dref->half;
+  rp.depth_part = din ? rp.color_part : dref->part;
 
   // read every part we need once
   std::map<int, std::vector<float>> cache;
@@ -292,6 +301,7 @@ RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
       Channel ch;
       ch.name = c.name;
       ch.half = c.half;
+      ch.part = c.part;
       ch.data.resize(npix);
       for (size_t i = 0; i < npix; ++i) ch.data[i] = buf[i * sp.nchannels + c.index];
       rp.extra.push_back(std::move(ch));
@@ -353,22 +363,23 @@ void commit(const std::string& tmp, const std::string& path) {
 
 }  // namespace
 
-void write_exr_atomic(const std::string& path, int width, int height, const std::vector<Channel>& channels,
-                      const WriteOptions& opt) {
+namespace {
+
+OIIO::ImageSpec part_spec(int width, int height, const std::vector<const Channel*>& channels, const WriteOptions& opt) {
   const int nch = (int)channels.size();
   // each channel in its own format: Channel::half (the caller decides)
   bool any_half = false, all_half = true;
-  for (auto& c : channels) { any_half |= c.half || opt.half; all_half &= c.half || opt.half; }
+  for (auto* c : channels) { any_half |= c->half || opt.half; all_half &= c->half || opt.half; }
   OIIO::ImageSpec spec(width, height, nch, all_half ? OIIO::TypeDesc::HALF : OIIO::TypeDesc::FLOAT);
   spec.channelnames.clear();
-  for (auto& c : channels) spec.channelnames.push_back(c.name);
+  for (auto* c : channels) spec.channelnames.push_back(c->name);
   if (any_half && !all_half)
-    for (auto& c : channels) spec.channelformats.push_back(c.half || opt.half ? OIIO::TypeDesc::HALF : OIIO::TypeDesc::FLOAT);
+    for (auto* c : channels) spec.channelformats.push_back(c->half || opt.half ? OIIO::TypeDesc::HALF : OIIO::TypeDesc::FLOAT);
   spec.alpha_channel = -1;
   spec.z_channel = -1;
   for (int i = 0; i < nch; ++i) {
-    if (channels[i].name == "A") spec.alpha_channel = i;
-    if (channels[i].name == "Z") spec.z_channel = i;
+    if (channels[i]->name == "A") spec.alpha_channel = i;
+    if (channels[i]->name == "Z") spec.z_channel = i;
   }
   if (opt.source) {
     const RenderPass& s = *opt.source;
@@ -383,20 +394,79 @@ void write_exr_atomic(const std::string& path, int width, int height, const std:
           continue;
         spec.attribute(n, pv.type(), pv.data());
       }
+    // OIIO stamps "now" into a file without a DateTime: take the input file's
+    // time instead, so that re-rendering a frame gives the same bytes
+    if (!spec.find_attribute("DateTime") && !s.path.empty()) {
+      struct stat sb;
+      if (stat(s.path.c_str(), &sb) == 0) {
+        char b[32];
+        std::time_t t = sb.st_mtime;
+        std::strftime(b, sizeof b, "%Y:%m:%d %H:%M:%S", std::gmtime(&t));
+        spec.attribute("DateTime", b);
+      }
+    }
+  } else {
+    spec.full_width = width; spec.full_height = height;
   }
+  if (opt.set_origin) { spec.x = opt.x0; spec.y = opt.y0; }
   spec.attribute("compression", opt.compression);
   for (auto& kv : opt.attributes) spec.attribute(kv.first, kv.second);
+  return spec;
+}
 
-  std::vector<float> buf((size_t)width * height * nch);
-  for (int c = 0; c < nch; ++c) {
-    if (channels[c].data.size() != (size_t)width * height)
-      throw Error(path + ": internal: channel " + channels[c].name + " has the wrong size");
-    for (size_t i = 0; i < (size_t)width * height; ++i) buf[i * nch + c] = channels[c].data[i];
+}  // namespace
+
+void write_exr_atomic(const std::string& path, int width, int height, const std::vector<Channel>& channels,
+                      const WriteOptions& opt) {
+  for (auto& c : channels)
+    if (c.data.size() != (size_t)width * height)
+      throw Error(path + ": internal: channel " + c.name + " has the wrong size");
+  // group the channels into parts (one part unless asked for several)
+  std::vector<int> part_ids;
+  if (opt.multipart)
+    for (auto& c : channels)
+      if (std::find(part_ids.begin(), part_ids.end(), c.part) == part_ids.end()) part_ids.push_back(c.part);
+  if (part_ids.size() <= 1) part_ids.assign(1, -1);
+  std::sort(part_ids.begin(), part_ids.end());
+  std::vector<std::vector<const Channel*>> groups(part_ids.size());
+  for (auto& c : channels) {
+    size_t g = 0;
+    if (part_ids.size() > 1) g = std::find(part_ids.begin(), part_ids.end(), c.part) - part_ids.begin();
+    groups[g].push_back(&c);
+  }
+  std::vector<OIIO::ImageSpec> specs;
+  std::vector<std::string> used_names;
+  for (size_t g = 0; g < groups.size(); ++g) {
+    specs.push_back(part_spec(width, height, groups[g], opt));
+    if (part_ids.size() > 1) {
+      int id = part_ids[g];
+      std::string nm;
+      if (id >= 0 && id < (int)opt.part_names.size()) nm = opt.part_names[id];
+      else if (opt.source && id >= 0 && id < (int)opt.source->parts.size()) nm = opt.source->parts[id].name;
+      // part names must be unique and present in a multi-part file
+      if (nm.empty() || std::find(used_names.begin(), used_names.end(), nm) != used_names.end())
+        nm = "part" + std::to_string(g);
+      used_names.push_back(nm);
+      specs.back().attribute("name", nm);
+    }
   }
   std::string tmp = temp_path_for(path);
   auto out = OIIO::ImageOutput::create(tmp);
   if (!out) throw Error(path + ": cannot create an EXR writer: " + OIIO::geterror());
-  bool ok = out->open(tmp, spec) && out->write_image(OIIO::TypeDesc::FLOAT, buf.data()) && out->close();
+  bool ok = specs.size() == 1 ? out->open(tmp, specs[0]) : out->open(tmp, (int)specs.size(), specs.data());
+  if (ok && specs.size() > 1 && !out->supports("multiimage")) ok = false;
+  for (size_t g = 0; ok && g < groups.size(); ++g) {
+    if (g > 0) ok = out->open(tmp, specs[g], OIIO::ImageOutput::AppendSubimage);
+    if (!ok) break;
+    const int nch = (int)groups[g].size();
+    std::vector<float> buf((size_t)width * height * nch);
+    for (int c = 0; c < nch; ++c) {
+      const auto& d = groups[g][c]->data;
+      for (size_t i = 0; i < (size_t)width * height; ++i) buf[i * nch + c] = d[i];
+    }
+    ok = out->write_image(OIIO::TypeDesc::FLOAT, buf.data());
+  }
+  ok = ok && out->close();
   if (!ok) {
     std::string e = out->geterror();
     out.reset();

@@ -16,6 +16,14 @@ struct Channel {
   std::string name;
   std::vector<float> data;  // width * height
   bool half = false;        // stored as half in the file
+  int part = 0;             // index into RenderPass::parts (the part it came from / goes to)
+};
+
+// One part of the input file (multi-part EXR), for writing the output with the
+// same parts.
+struct PartInfo {
+  std::string name;         // the part's "name" attribute ("" when unnamed)
+  int width = 0, height = 0, x0 = 0, y0 = 0;
 };
 
 struct RenderPass {
@@ -27,12 +35,20 @@ struct RenderPass {
   std::vector<float> rgba;              // 4 floats per pixel, linear; A = 1 when absent
   bool has_alpha = false;
   std::string color_names[4];           // as found in the file
+  bool color_half[4] = {false, false, false, false};  // stored as half
+  int color_part = 0;                   // part of the colour channels
+  int depth_part = 0;                   // part of the depth channel (this file)
+  std::vector<PartInfo> parts;          // every part of the file
+  std::string compression;              // the colour part's compression ("" = unknown)
   std::vector<float> depth;             // raw depth as stored
   std::string depth_name;
   bool depth_half = false;              // stored as half
   std::string depth_source;             // file the depth came from
   std::vector<Channel> extra;           // every other channel, for pass-through
-  std::map<std::string, std::string> attributes;  // string-typed header attributes (for camera-from-file)
+  // header attributes of the colour part, each as text (strings as they are,
+  // numbers, vectors and matrices as OIIO prints them: "1, 0, 0, ..."), for
+  // camera-from-file
+  std::map<std::string, std::string> attributes;
   void* metadata = nullptr;             // owned OIIO::ParamValueList of the colour part
   RenderPass() = default;
   RenderPass(const RenderPass&) = delete;
@@ -74,6 +90,13 @@ struct WriteOptions {
   std::string compression = "zip";
   std::map<std::string, std::string> attributes;  // our own attributes, e.g. "bokeh:lens"
   const RenderPass* source = nullptr;             // windows and metadata to carry over
+  // data window origin (the size is width x height); used when set, else the source's
+  bool set_origin = false;
+  int x0 = 0, y0 = 0;
+  // several parts: Channel::part indexes these names (with a source, its parts'
+  // names are used when this is empty and the channels name several parts)
+  std::vector<std::string> part_names;
+  bool multipart = false;  // write one part per Channel::part
 };
 
 // Writes an EXR atomically: a temporary file beside `path`, then a rename.  A
