@@ -24,6 +24,9 @@ void usage() {
 #ifdef BOKEH_HAVE_COMPARE
       "  compare  methods against references: speed against accuracy, a report with charts\n"
 #endif
+#ifdef BOKEH_HAVE_FIT
+      "  fit      fit a lens file to a photograph of out-of-focus point lights\n"
+#endif
       "\n"
       "example:\n"
       "  bokeh render shot.exr -o shot_dof.exr --focal-length 50 --f-stop 2 --focus-distance 3\n",
@@ -47,7 +50,10 @@ int main(int argc, char** argv) {
 #ifdef BOKEH_HAVE_COMPARE
     if (cmd == "compare") return bokeh::cmd_compare(argc, argv);
 #endif
-    std::fprintf(stderr, "bokeh ERROR: unknown command \"%s\" (commands: render, trace, compare)\n", cmd.c_str());
+#ifdef BOKEH_HAVE_FIT
+    if (cmd == "fit") return bokeh::cmd_fit(argc, argv);
+#endif
+    std::fprintf(stderr, "bokeh ERROR: unknown command \"%s\" (commands: render, trace, compare, fit)\n", cmd.c_str());
     return 2;
   } catch (const bokeh::UsageError& e) {
     std::fprintf(stderr, "bokeh %s ERROR: %s\n", cmd.c_str(), e.what());

@@ -1,0 +1,2 @@
+// bokeh fit tests (docs/fit.md)
+#include <gtest/gtest.h>
