@@ -27,6 +27,13 @@ add_dependencies(bokeh_tests bokeh)
 gtest_discover_tests(bokeh_tests DISCOVERY_TIMEOUT 60 PROPERTIES ENVIRONMENT "POCL_CACHE_DIR=${CMAKE_BINARY_DIR}/pocl-cache")
 add_test(NAME kernels_compile COMMAND bokeh_clcheck --require)
 
+# Render farm: a frame range as chunks of a Slurm job array on a one-node
+# cluster started on localhost (or the documented stand-in when Slurm cannot
+# start), compared bit for bit with one local run (tests/farm/, docs/pipeline.md).
+add_test(NAME farm_slurm_chunks
+         COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/farm/slurm_chunk_test.sh $<TARGET_FILE:bokeh> ${CMAKE_BINARY_DIR}/farm-test)
+set_tests_properties(farm_slurm_chunks PROPERTIES LABELS "farm" SKIP_RETURN_CODE 77 TIMEOUT 600)
+
 # Cross-check of `bokeh trace` against Mitsuba 3 (tests/mitsuba_check.py).
 # Runs with .venv/bin/python (scripts/deps.sh installs mitsuba there); without
 # mitsuba it exits 77 and CTest reports it skipped, except with CI=true, where

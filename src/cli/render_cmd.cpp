@@ -257,7 +257,7 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L, bool quiet_camera)
     log_warn(in_path + ": " + std::to_string(st.invalid_color) +
              " pixels with NaN or Inf colour; replaced by the mean of their valid neighbours before the blur");
   if (st.clamped)
-    log_warn(std::to_string(st.clamped) + " pixels had a blur radius beyond --max-radius " +
+    log_warn(in_path + ": " + std::to_string(st.clamped) + " pixels had a blur radius beyond --max-radius " +
              std::to_string((int)cam.max_radius) + " px and were clamped");
 
   const bool force_half = args.has("--half"), force_float = args.has("--float");
