@@ -298,3 +298,59 @@ TEST(Occlusion, HiddenBackgroundShowsThroughBlurredForegroundEdge) {
   EXPECT_GT(filled.first, 0.2 - 0.01);  // never darker than the foreground itself
   EXPECT_LT(bare.first, 0.15);          // the artefact the fill removes
 }
+
+// Antialiased depth edges.  (1) An averaged depth puts an edge pixel between
+// the two surfaces: a ghost at a depth where nothing is, here a layer of its
+// own.  (2) A one-sample depth gives the rim pixels of a bright in-focus light
+// the background's depth, so they bloom into a halo.  Both are snapped to the
+// surface their colour belongs to.
+TEST(DepthEdges, GhostDepthsAreSnappedToASurface) {
+  const int w = 96, h = 64;
+  Camera cam = bt::artist_camera();
+  float zf = (float)bt::depth_for_radius(cam, -8.0, w), zb = (float)bt::depth_for_radius(cam, 12.0, w);
+  bt::Frame f(w, h, zb, 0.2f, 0.3f, 0.9f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < 48; ++x) f.set(x, y, 0.9f, 0.5f, 0.1f, zf);
+  // the edge column: colour mostly the foreground's, depth the average of the two
+  float zmix = (float)bt::depth_for_radius(cam, 2.0, w);
+  for (int y = 0; y < h; ++y) f.set(48, y, 0.8f, 0.48f, 0.18f, zmix);
+  RenderOptions o;
+  o.path = RenderOptions::Path::Cpu;
+  RenderStats on, off;
+  render_frame(f.input(), cam, Lens(), o, &on);
+  o.snap_edges = false;
+  render_frame(f.input(), cam, Lens(), o, &off);
+  EXPECT_EQ(off.layers, 3);  // the ghost makes a layer of its own
+  EXPECT_EQ(on.layers, 2);
+  EXPECT_EQ(on.snapped, h);  // every edge pixel moved, nothing else
+}
+
+TEST(DepthEdges, RimPixelsOfASharpLightJoinTheLight) {
+  const int w = 64, h = 64;
+  Camera cam = bt::artist_camera();
+  float zbg = (float)bt::depth_for_radius(cam, 10.0, w);
+  float zl = (float)cam.focus;  // the light is in focus
+  bt::Frame truth(w, h, zbg, 0.01f, 0.01f, 0.01f), oneSample(w, h, zbg, 0.01f, 0.01f, 0.01f);
+  // a light covering its pixel and, partly, the eight around it
+  for (int dy = -1; dy <= 1; ++dy)
+    for (int dx = -1; dx <= 1; ++dx) {
+      float c = (dx == 0 && dy == 0) ? 400.0f : (dx == 0 || dy == 0 ? 120.0f : 40.0f);
+      truth.set(32 + dx, 32 + dy, c, c, c, zl);                                             // depth of the light
+      oneSample.set(32 + dx, 32 + dy, c, c, c, (dx == 0 && dy == 0) ? zl : zbg);            // rim: the background's
+    }
+  RenderOptions o;
+  o.path = RenderOptions::Path::Cpu;
+  auto ref = render_frame(truth.input(), cam, Lens(), o);
+  auto snapped = render_frame(oneSample.input(), cam, Lens(), o);
+  o.snap_edges = false;
+  auto bare = render_frame(oneSample.input(), cam, Lens(), o);
+  auto err = [&](const std::vector<float>& a) {
+    double e = 0;
+    for (size_t i = 0; i < a.size(); i += 4) e += std::fabs(a[i] - ref[i]);
+    return e;
+  };
+  std::printf("rim of a sharp light: L1 error vs the true depths %.2f snapped, %.2f without (light energy 1200)\n",
+              err(snapped), err(bare));
+  EXPECT_LT(err(snapped), 0.05 * err(bare));
+  EXPECT_GT(err(bare), 100.0);  // the halo it removes: rim energy spread by the background's 10 px
+}

@@ -113,9 +113,141 @@ namespace {
 // alpha and radius, scaled by the own particle's alpha (what it hides).  Grid 1 of the particle arrays holds them.
 constexpr float kFillCap = 2.0f;
 
+// Edge pixels split between two surfaces (snap_edge_depths).
+struct EdgeSplit {
+  std::vector<float> prim;          // the pixels' colours, the near part where split
+  std::vector<float> sec, secR;     // the far part of a split pixel: colour, radius
+  std::vector<unsigned char> on;    // split here
+};
+
+// Depth edges in a render pass are antialiased two ways that both mislead a
+// splat: an averaged depth puts an edge pixel between the two surfaces (a
+// "ghost" at a depth where nothing is), and a one-sample depth gives the rim
+// pixels of a bright in-focus highlight the background's depth (they bloom
+// into a halo and the highlight loses energy).  At a depth edge (the 3x3
+// neighbourhood's signed radii spread by more than kEdgeGap px) the pixel's
+// colour is taken as a mix alpha cn + (1 - alpha) cf of the nearer and the
+// farther surface's purest neighbours (each side's least like the other).  A ghost (a depth between the two) and
+// a far-surface pixel whose energy is mostly the near surface's (a highlight's
+// rim) are split into the two parts, each at its surface's depth (the far
+// part takes the second particle grid); a rim must be dimmer than the near
+// surface, a ghost between the two in brightness.  Returns how many changed.
+constexpr float kEdgeGap = 1.5f;
+
+long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vector<unsigned char>& valid, int w,
+                      int h, int threads, EdgeSplit& es) {
+  std::vector<float> out(R);
+  std::vector<long> moved(h, 0);
+  es.prim.assign(rgba, rgba + 4 * (size_t)w * h);
+  es.sec.assign(4 * (size_t)w * h, 0.f);
+  es.secR.assign((size_t)w * h, 0.f);
+  es.on.assign((size_t)w * h, 0);
+  parallel_for(h, threads, [&](int y, int) {
+    for (int x = 0; x < w; ++x) {
+      size_t i = (size_t)y * w + x;
+      if (!valid[i]) continue;
+      float lo = R[i], hi = R[i];
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          int qx = x + dx, qy = y + dy;
+          if (qx < 0 || qy < 0 || qx >= w || qy >= h) continue;
+          size_t q = (size_t)qy * w + qx;
+          if (!valid[q]) continue;
+          lo = std::min(lo, R[q]);
+          hi = std::max(hi, R[q]);
+        }
+      float gap = hi - lo;
+      if (gap <= kEdgeGap) continue;
+      // the two surfaces: neighbours within a quarter of the gap of either end
+      const float* c = rgba + 4 * i;
+      int nn = 0, nf = 0;
+      double rn = 0, rf = 0;
+      size_t qn[8], qf[8];
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          if (!dx && !dy) continue;
+          int qx = x + dx, qy = y + dy;
+          if (qx < 0 || qy < 0 || qx >= w || qy >= h) continue;
+          size_t q = (size_t)qy * w + qx;
+          if (!valid[q]) continue;
+          if (R[q] <= lo + 0.25f * gap) { qn[nn++] = q; rn += R[q]; }
+          else if (R[q] >= hi - 0.25f * gap) { qf[nf++] = q; rf += R[q]; }
+        }
+      if (!nn || !nf) continue;
+      // each surface's purest colour: its neighbour least like the other side
+      auto l1d = [&](const float* a, const float* b) {
+        return std::fabs(a[0] - b[0]) + std::fabs(a[1] - b[1]) + std::fabs(a[2] - b[2]);
+      };
+      const float *cn = rgba + 4 * qn[0], *cf = rgba + 4 * qf[0];
+      for (int pass = 0; pass < 2; ++pass) {
+        float bn = -1, bf = -1;
+        for (int k = 0; k < nn; ++k) { float d = l1d(rgba + 4 * qn[k], cf); if (d > bn) { bn = d; cn = rgba + 4 * qn[k]; } }
+        for (int k = 0; k < nf; ++k) { float d = l1d(rgba + 4 * qf[k], cn); if (d > bf) { bf = d; cf = rgba + 4 * qf[k]; } }
+      }
+      // this pixel as a mix alpha cn + (1 - alpha) cf; the near surface's share of its energy
+      double num = 0, den = 0;
+      for (int k = 0; k < 3; ++k) {
+        num += (c[k] - cf[k]) * (double)(cn[k] - cf[k]);
+        den += (cn[k] - cf[k]) * (double)(cn[k] - cf[k]);
+      }
+      if (den <= 0) continue;
+      double alpha = std::clamp(num / den, 0.0, 1.0);
+      bool on_near0 = R[i] <= lo + 0.25f * gap, on_far0 = R[i] >= hi - 0.25f * gap;
+      bool ghost = !on_near0 && !on_far0;
+      // act only on a ghost, or on a pixel on the far surface whose energy is
+      // mostly the near one's (the rim of a highlight with the background's
+      // depth); ordinary mixed edge pixels keep their depth (measured: moving
+      // them makes the sample scenes worse, docs/renderer.md)
+      double en = alpha * (std::fabs(cn[0]) + std::fabs(cn[1]) + std::fabs(cn[2]));
+      double ep = std::fabs(c[0]) + std::fabs(c[1]) + std::fabs(c[2]);
+      bool rim = on_far0 && ep > 0 && en > 0.8 * ep;
+      // a rim is part of something brighter in front; a ghost's brightness lies
+      // between the two sides'.  A third surface between them (a light behind
+      // a bar, in front of the sky) is neither.
+      double bn = std::fabs(cn[0]) + std::fabs(cn[1]) + std::fabs(cn[2]);
+      double bf = std::fabs(cf[0]) + std::fabs(cf[1]) + std::fabs(cf[2]);
+      if (rim && bn < ep) rim = false;
+      if (ghost && (ep < 0.9 * std::min(bn, bf) - 1e-3 || ep > 1.1 * std::max(bn, bf) + 1e-3)) ghost = false;
+      if (!ghost && !rim) continue;
+      // only a pixel that really is a mix of the two (not a third surface)
+      double res = 0;
+      for (int k = 0; k < 3; ++k) res += std::fabs(c[k] - (alpha * cn[k] + (1 - alpha) * cf[k]));
+      if (res > 0.25 * ep + 1e-3) continue;
+      // split: alpha cn at the near surface, the rest at the far one (both
+      // premultiplied, so the two parts add up to the pixel exactly)
+      float Rn = (float)(rn / nn), Rf = (float)(rf / nf);
+      if (alpha < 0.02 || alpha > 0.98) {
+        // one surface only: move the pixel if it sits elsewhere
+        bool near = alpha > 0.5;
+        bool on_near = R[i] <= lo + 0.25f * gap, on_far = R[i] >= hi - 0.25f * gap;
+        if ((near && on_near) || (!near && on_far)) continue;
+        out[i] = near ? Rn : Rf;
+        ++moved[y];
+        continue;
+      }
+      float a = (float)alpha;
+      for (int k = 0; k < 3; ++k) {
+        float nearc = std::min(c[k], std::max(0.f, a * cn[k]));
+        es.prim[4 * i + k] = nearc;
+        es.sec[4 * i + k] = c[k] - nearc;
+      }
+      es.prim[4 * i + 3] = a * c[3];
+      es.sec[4 * i + 3] = (1.f - a) * c[3];
+      es.secR[i] = Rf;
+      es.on[i] = 1;
+      out[i] = Rn;
+      ++moved[y];
+    }
+  });
+  R.swap(out);
+  long m = 0;
+  for (long v : moved) m += v;
+  return m;
+}
+
 void add_hidden_background(Particles& P, const float* rgba, const std::vector<float>& R,
-                           const std::vector<unsigned char>& valid, const LayerPlan& plan, int threads,
-                           RenderStats& st) {
+                           const std::vector<unsigned char>& valid, const LayerPlan& plan, int threads, bool fill,
+                           const EdgeSplit& es, RenderStats& st) {
   const int w = P.w, h = P.h, cs = 4;
   const int cw = (w + cs - 1) / cs, chh = (h + cs - 1) / cs;
   std::vector<int> own(w * h);
@@ -124,9 +256,16 @@ void add_hidden_background(Particles& P, const float* rgba, const std::vector<fl
   std::vector<float> hc((size_t)w * h * 4, 0.f), hr((size_t)w * h, 0.f);
   std::vector<int> hl((size_t)w * h, -1);
   long count = 0;
+  // the far parts of split edge pixels take the second grid first
+  for (size_t i = 0; i < es.on.size(); ++i)
+    if (es.on[i]) {
+      for (int k = 0; k < 4; ++k) hc[4 * i + k] = es.sec[4 * i + k];
+      hr[i] = es.secR[i];
+      hl[i] = plan.layer_of(es.secR[i]);
+    }
   // rear-most layers first: where several surfaces could be behind an occluder,
   // the farthest one present is the one it hides (occluders are in front)
-  for (int l = P.nlayers - 1; l >= 1; --l) {
+  for (int l = P.nlayers - 1; fill && l >= 1; --l) {
     // level 0: sums per 4x4 cell of this layer's particles (rgba, R, count)
     std::vector<std::vector<float>> lev;
     std::vector<int> lw, lh;
@@ -199,9 +338,14 @@ void add_hidden_background(Particles& P, const float* rgba, const std::vector<fl
       }
     });
   }
-  for (int i = 0; i < w * h; ++i) count += hl[i] >= 0;
+  long split = 0;
+  for (int i = 0; i < w * h; ++i) {
+    bool sp = i < (int)es.on.size() && es.on[i];
+    count += hl[i] >= 0 && !sp;
+    split += sp;
+  }
   st.hidden = count;
-  if (count == 0) return;
+  if (count == 0 && split == 0) return;
   // grid 1, padded like grid 0
   const size_t np = (size_t)P.pw * P.ph;
   P.ngrids = 2;
@@ -229,7 +373,7 @@ void add_hidden_background(Particles& P, const float* rgba, const std::vector<fl
 }
 
 Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int max_layers, int threads,
-                  bool fill_hidden, RenderStats& st) {
+                  bool fill_hidden, bool snap_edges, RenderStats& st) {
   Particles P;
   P.w = in.width;
   P.h = in.height;
@@ -285,7 +429,17 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
     std::fill(valid.begin(), valid.end(), 1);
   }
   const float* rgba = fixed.empty() ? in.rgba : fixed.data();
-  LayerPlan plan = plan_layers(R, valid, std::min(max_layers, BK_MAX_LAYERS));
+  EdgeSplit es;
+  if (snap_edges) {
+    st.snapped = snap_edge_depths(rgba, R, valid, P.w, P.h, threads, es);
+    rgba = es.prim.data();
+  }
+  // the layer plan sees the far parts of split pixels too
+  std::vector<float> Rall(R);
+  std::vector<unsigned char> vall(valid);
+  for (size_t i = 0; i < es.on.size(); ++i)
+    if (es.on[i]) { Rall.push_back(es.secR[i]); vall.push_back(1); }
+  LayerPlan plan = plan_layers(Rall, vall, std::min(max_layers, BK_MAX_LAYERS));
   P.nlayers = plan.count();
   st.layers = P.nlayers;
   st.layer_upper = plan.upper;
@@ -319,7 +473,10 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
       P.lay[p] = plan.layer_of(R[s]);
     }
   });
-  if (fill_hidden && P.nlayers > 1) add_hidden_background(P, rgba, R, valid, plan, threads, st);
+  bool any_split = false;
+  for (unsigned char v : es.on) any_split |= v != 0;
+  if ((fill_hidden && P.nlayers > 1) || any_split)
+    add_hidden_background(P, rgba, R, valid, plan, threads, fill_hidden && P.nlayers > 1, es, st);
   P.rowmax.assign((size_t)P.ph * P.ngrids, 0);
   for (size_t p = 0; p < (size_t)np * P.ngrids; ++p) {
     if (P.nrm[p] == 0.f) continue;
@@ -450,7 +607,8 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   if (in.width <= 0 || in.height <= 0) throw Error("render: empty frame");
   cam.validate();
   lens.validate("lens");
-  Particles P = prepare(in, cam, lens, opt.max_layers, thread_count(opt.threads), opt.fill_hidden, st);
+  Particles P = prepare(in, cam, lens, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
+                        opt.snap_edges, st);
   P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;

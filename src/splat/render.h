@@ -37,6 +37,9 @@ struct RenderOptions {
   bool exact = false;
   // Fill the background hidden behind nearer layers (docs/renderer.md).
   bool fill_hidden = true;
+  // Give each pixel at a depth edge the depth of the side its colour belongs
+  // to (antialiased depth, one-sample depth under antialiased colour).
+  bool snap_edges = true;
 };
 
 struct RenderStats {
@@ -47,6 +50,7 @@ struct RenderStats {
   long invalid_color = 0;       // NaN / Inf colour pixels (spread as nothing, filled around)
   long clamped = 0;             // radii clamped to the camera's max radius
   long hidden = 0;              // hidden-background particles added
+  long snapped = 0;             // edge pixels moved to the depth of their colour's side
   double max_radius = 0;
   double ms_prepare = 0, ms_norm = 0, ms_gather = 0, ms_total = 0;
 };
