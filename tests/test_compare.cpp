@@ -412,13 +412,16 @@ TEST(CompareCli, FailingMethodsAreReportedAndTheRestStillProduced) {
                          "/ref.exr --spp 16 --quiet");
   ASSERT_EQ(t.status, 0) << t.output;
   const std::string base = "compare --input " + dir + "/pin.exr --reference " + dir + "/ref.exr --repeat 1 --no-plots";
-  auto r = bt::run_bokeh(base + " --out " + dir + "/out --timeout 2 --method cpu=--cpu --method badflag=--no-such-flag"
+  // (no matplotlib here: the charts fail, the tables and the HTML do not)
+  auto r = bt::run_bokeh("compare --input " + dir + "/pin.exr --reference " + dir + "/ref.exr --repeat 1"
+                         " --python /no/such/python --out " + dir + "/out --timeout 2 --method cpu=--cpu --method badflag=--no-such-flag"
                          " --external exits3='test -e {input} && exit 3; cp {input} {output}'"
                          " --external crashes='kill -SEGV $$; cp {input} {output}'"
                          " --external hangs='sleep 30; cp {input} {output}'"
                          " --external nooutput='true {input} {output}'"
                          " --external copy='cp {input} {output}'");
   ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("charts not made"), std::string::npos) << r.output;
   auto j = read_json(dir + "/out/results.json");
   std::map<std::string, std::string> status;
   std::map<std::string, nlohmann::json> rows;
@@ -440,7 +443,9 @@ TEST(CompareCli, FailingMethodsAreReportedAndTheRestStillProduced) {
   // the pinhole input itself (copy) is worse than the renderer
   EXPECT_GT(rows["copy"]["rmse_tm"].get<double>(), rows["cpu"]["rmse_tm"].get<double>());
   EXPECT_EQ(csv_lines(dir + "/out/results.csv"), 8);
-  EXPECT_NE(bt::read_file(dir + "/out/report.html").find("timeout"), std::string::npos);
+  std::string html = bt::read_file(dir + "/out/report.html");
+  EXPECT_NE(html.find("timeout"), std::string::npos);
+  EXPECT_NE(html.find("charts not made"), std::string::npos);
 
   auto s = bt::run_bokeh(base + " --out " + dir + "/strict --no-defaults --strict --external nooutput='true {input} {output}'");
   EXPECT_EQ(s.status, 1) << s.output;

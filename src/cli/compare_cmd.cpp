@@ -36,7 +36,7 @@ int cmd_compare(int argc, char** argv) {
       {"--scene", "", "SCENE.json", "a scene to trace (repeatable; scene files may also be given as arguments)"},
       {"--input", "", "IN.exr", "an input pass with depth from any renderer (repeatable, paired with --reference in order)"},
       {"--reference", "", "REF.exr", "the reference render of the matching --input"},
-      {"--method", "", "NAME='ARGS'", "our renderer: bokeh render IN -o OUT ARGS (repeatable; default: opencl, cpu, layers2, layers1)"},
+      {"--method", "", "NAME='ARGS'", "our renderer: bokeh render IN -o OUT ARGS (repeatable; default: opencl, cpu, exact, layers2, layers1)"},
       {"--external", "", "NAME='CMD'", "any command, a /bin/sh template with {input} {output} {focal_length} {f_stop} "
                                        "{focus_distance} {sensor_width} {units} {width} {height} {lens} {exe} {max_coc} (repeatable)"},
       {"--no-defaults", "", "", "no default methods when no --method is given (only the --external ones)"},
@@ -45,6 +45,7 @@ int cmd_compare(int argc, char** argv) {
       {"--spp", "", "N", "reference samples per pixel for scenes (default 64)"},
       {"--pinhole-aa", "", "N", "N x N samples per pinhole pixel (default 8; the input's own aliasing is an error every method inherits)"},
       {"--independent", "", "", "independent lens samples for the reference (default: stratified)"},
+      {"--one-reference", "", "", "trace one reference, not two with seeds S and S+1 (half the tracing; no noise estimate but var.*)"},
       {"--seed", "", "S", "trace seed (default 0)"},
       {"--trace-args", "", "'ARGS'", "more bokeh trace arguments (lens flags...), part of the cache key"},
       {"--cache", "", "DIR", "trace cache (default $XDG_CACHE_HOME/bokeh/compare or ~/.cache/bokeh/compare)"},
@@ -70,7 +71,7 @@ int cmd_compare(int argc, char** argv) {
       {"--sweep-noise", "", "LIST", "relative depth noise sigmas (default 0,0.01,0.03,0.1,0.3)"},
       {"--sweep-repeat", "", "N", "runs per sweep point (default 1)"},
       {"--sweep-metric", "", "NAME", "metric of the where-methods-fail table (default rmse_tm)"},
-      {"--fail-threshold", "", "X", "a method fails where the metric exceeds this (default 0.02)"},
+      {"--fail-threshold", "", "X", "a method fails where the metric exceeds this (default 0.05)"},
       {"--rise-factor", "", "X", "its error rises where it exceeds X times its first level's (default 2) ..."},
       {"--rise-min", "", "X", "... and by more than this (default 0.005)"},
       {"--python", "", "PATH", "python with matplotlib for the charts (default /usr/bin/python3)"},
@@ -158,6 +159,7 @@ int cmd_compare(int argc, char** argv) {
   if (o.out_dir.empty()) throw UsageError("--out DIR is required");
   o.spp = args.integer("--spp", 64);
   o.stratified = !args.has("--independent");
+  o.two_references = !args.has("--one-reference");
   o.pinhole_aa = args.integer("--pinhole-aa", 8);
   if (o.pinhole_aa < 1 || o.pinhole_aa > 64) throw UsageError("--pinhole-aa must be in 1..64");
   {
@@ -208,7 +210,7 @@ int cmd_compare(int argc, char** argv) {
     }
     if (!known) throw UsageError("--sweep-metric = \"" + o.sweep_metric + "\": one of " + all);
   }
-  o.fail_threshold = args.number("--fail-threshold", 0.02);
+  o.fail_threshold = args.number("--fail-threshold", 0.05);
   o.rise_factor = args.number("--rise-factor", 2.0);
   o.rise_min = args.number("--rise-min", 0.005);
   o.python = args.get("--python", "/usr/bin/python3");

@@ -87,8 +87,8 @@ MethodSpec parse_method(const std::string& spec, bool external) {
 }
 
 std::vector<MethodSpec> default_methods() {
-  return {{"opencl", false, "--opencl"}, {"cpu", false, "--cpu"}, {"layers2", false, "--layers 2"},
-          {"layers1", false, "--layers 1"}};
+  return {{"opencl", false, "--opencl"}, {"cpu", false, "--cpu"}, {"exact", false, "--exact"},
+          {"layers2", false, "--layers 2"}, {"layers1", false, "--layers 1"}};
 }
 
 std::string expand_template(const std::string& t, const std::map<std::string, std::string>& values) {
@@ -236,7 +236,7 @@ std::string default_cache_dir(const std::string& out_dir) {
 }
 
 struct TraceResult {
-  std::string pinhole, reference, entry, error;
+  std::string pinhole, reference, reference_b, entry, error;
   bool hit = false;
   double seconds = 0;
 };
@@ -248,7 +248,8 @@ TraceResult trace_cached(const CompareOptions& opt, const std::string& cache_dir
                          double fstop_override, bool want_pinhole) {
   TraceResult tr;
   std::vector<std::string> args = {opt.exe, "trace", scene, "--spp", std::to_string(opt.spp), "--seed",
-                                   std::to_string(opt.seed), "--variance", "--pinhole-aa", std::to_string(opt.pinhole_aa)};
+                                   std::to_string(opt.seed), "--pinhole-aa", std::to_string(opt.pinhole_aa)};
+  if (!opt.two_references) args.push_back("--variance");
   if (opt.stratified) args.push_back("--stratified");
   if (!std::isnan(fstop_override)) {
     args.push_back("--f-stop");
@@ -280,13 +281,19 @@ TraceResult trace_cached(const CompareOptions& opt, const std::string& cache_dir
   for (size_t i = 3; i < args.size(); ++i) settings += (settings.empty() ? "" : " ") + args[i];
   h.add(settings);
   h.add(want_pinhole ? "pinhole+reference" : "reference");
-  key << "settings " << settings << (want_pinhole ? "" : " (reference only)") << "\n";
+  h.add(opt.two_references ? "two references" : "one reference");
+  key << "settings " << settings << (want_pinhole ? "" : " (reference only)")
+      << (opt.two_references ? "; a second reference with seed + 1" : "") << "\n";
 
   fs::path entry = fs::path(cache_dir) / (safe(stem(scene)) + "-" + h.hex());
   tr.entry = entry.string();
   tr.pinhole = want_pinhole ? (entry / "pinhole.exr").string() : "";
   tr.reference = (entry / "reference.exr").string();
-  auto complete = [&] { return (!want_pinhole || fs::exists(tr.pinhole)) && fs::exists(tr.reference); };
+  tr.reference_b = opt.two_references ? (entry / "reference_b.exr").string() : "";
+  auto complete = [&] {
+    return (!want_pinhole || fs::exists(tr.pinhole)) && fs::exists(tr.reference) &&
+           (tr.reference_b.empty() || fs::exists(tr.reference_b));
+  };
   if (!opt.no_cache && complete()) {
     tr.hit = true;
     return tr;
@@ -310,6 +317,15 @@ TraceResult trace_cached(const CompareOptions& opt, const std::string& cache_dir
   { std::ofstream k(tmp / "key.txt"); k << key.str(); }
   ProcessResult pr = run_process(run, 0, log);
   tr.seconds = pr.wall_ms / 1000.0;
+  if (pr.status == ProcessResult::Status::Ok && opt.two_references) {
+    // the same reference with the next seed: their difference measures the noise
+    std::vector<std::string> rb = args;
+    rb[6] = std::to_string(opt.seed + 1);
+    rb.insert(rb.begin() + 3, {"--reference", (tmp / "reference_b.exr").string()});
+    append_line(log, "$ " + joined(rb));
+    pr = run_process(rb, 0, log);
+    tr.seconds += pr.wall_ms / 1000.0;
+  }
   if (pr.status != ProcessResult::Status::Ok) {
     tr.error = "bokeh trace " + scene + ": " + describe(pr, 0) + ": " + tail_of_file(log, 3);
     fs::remove_all(tmp, ec);
@@ -389,11 +405,25 @@ void load_case(const CompareOptions& opt, CaseData& c, const CaseData* truth) {
   c.ref = from_rgba(ref.rgba, ref.width, ref.height);
   long bad = sanitize(c.ref);
   if (bad) warn(c.reference + ": " + std::to_string(bad) + " NaN/Inf samples, counted as 0");
+  if (!c.reference_b.empty()) {
+    // two references with different seeds: the mean is the reference, and half
+    // their RMS difference is its noise (unbiased, whatever the sampling)
+    ReadOptions rb = rr;
+    rb.keep_extra = false;
+    RenderPass r2 = read_pass(c.reference_b, rb);
+    if (r2.width != c.width || r2.height != c.height) throw Error(c.reference_b + ": not the size of " + c.reference);
+    Image b = from_rgba(r2.rgba, r2.width, r2.height);
+    sanitize(b);
+    Image ta = tonemap(c.ref), tb = tonemap(b);
+    c.ref_noise_lin = 0.5 * rmse(c.ref, b);
+    c.ref_noise_tm = 0.5 * rmse(ta, tb);
+    for (size_t i = 0; i < c.ref.rgb.size(); ++i) c.ref.rgb[i] = 0.5f * (c.ref.rgb[i] + b.rgb[i]);
+  }
   const std::vector<float>* var[3] = {nullptr, nullptr, nullptr};
   for (auto& e : ref.extra)
     for (int k = 0; k < 3; ++k)
       if (e.name == std::string("var.") + "RGB"[k]) var[k] = &e.data;
-  if (var[0] && var[1] && var[2]) {
+  if (c.reference_b.empty() && var[0] && var[1] && var[2]) {
     // the reference's own noise: the RMS standard error of its pixels, linear and
     // through the tone map (a central difference over +-1 standard error)
     double s = 0, st = 0;
@@ -698,6 +728,7 @@ int run_compare(const CompareOptions& opt_in) {
         return;
       }
       c.reference = tr.reference;
+      c.reference_b = tr.reference_b;
       if (want_pinhole) {
         c.input = tr.pinhole;
       } else {
@@ -765,6 +796,7 @@ int run_compare(const CompareOptions& opt_in) {
         prepare(c, var_fstop[i], nullptr);
       } else {
         c.reference = base.reference;
+        c.reference_b = base.reference_b;
         c.input = (fs::path(opt.out_dir) / "work" / "inputs" / (c.id + ".exr")).string();
         try {
           write_variant_input(base, c.input, c.axis, c.level);
@@ -832,7 +864,6 @@ int run_compare(const CompareOptions& opt_in) {
   rep.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   write_tables(rep);
   if (opt.plots) run_plots(rep);
-  else rep.plot_status = "charts not made (--no-plots)";
   if (!rep.plot_status.empty()) {
     warn(rep.plot_status);
     rep.warnings.push_back(rep.plot_status);

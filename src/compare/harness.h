@@ -39,6 +39,8 @@ struct CompareOptions {
   int spp = 64;
   int pinhole_aa = 8;                   // bokeh trace --pinhole-aa: N x N samples per pinhole pixel
   bool stratified = true;
+  bool two_references = true;           // trace a second reference (seed + 1): the mean is the reference,
+                                        // the difference measures its noise
   unsigned long long seed = 0;
   std::string trace_args;               // extra `bokeh trace` arguments (part of the cache key)
   std::string cache_dir;                // empty: $XDG_CACHE_HOME/bokeh/compare or ~/.cache/bokeh/compare
@@ -65,7 +67,7 @@ struct CompareOptions {
   std::vector<double> sweep_noise = {0, 0.01, 0.03, 0.1, 0.3};     // relative depth noise sigma
   int sweep_repeat = 1;
   std::string sweep_metric = "rmse_tm";
-  double fail_threshold = 0.02;         // a method fails where sweep_metric exceeds this
+  double fail_threshold = 0.05;         // a method fails where sweep_metric exceeds this
   double rise_factor = 2.0;             // ... and its error "rises" where it exceeds rise_factor x its first level's
   double rise_min = 0.005;              //     and by at least this much
 

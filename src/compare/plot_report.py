@@ -35,31 +35,49 @@ def pareto(points):
 
 
 def chart(ax, pts, metric_label, colors):
-    """pts: list of (name, time_ms, error)."""
+    """pts: list of (name, time_ms, error). Points far above the rest (more than
+    2x the median error) are drawn as arrows at the top edge with their value,
+    so that they do not squash the others. The y axis spans the rest, not from 0."""
     if not pts:
         ax.text(0.5, 0.5, "no successful runs", ha="center", va="center", transform=ax.transAxes)
         ax.set_xlabel("time per frame (ms, median wall clock)")
         ax.set_ylabel(metric_label)
         return
     xy = [(t, e) for _, t, e in pts]
-    front = pareto(xy)
-    for k, (name, t, e) in enumerate(pts):
+    front = set(pareto(xy))
+    errs = sorted(e for _, e in xy)
+    med = errs[len(errs) // 2]
+    inliers = [e for e in errs if e <= 2 * med] or errs
+    lo, hi = min(inliers), max(inliers)
+    pad = max(0.12 * (hi - lo), 0.03 * abs(hi), 1e-12)
+    top, bottom = hi + pad, max(0.0, lo - pad)
+    # labels: alternate above and below, in time order, so that neighbours do not collide
+    order = sorted(range(len(pts)), key=lambda k: (pts[k][1], pts[k][2]))
+    for rank, k in enumerate(order):
+        name, t, e = pts[k]
         on = k in front
+        if e > top:
+            ax.annotate(f"{name}: {e:.3g} (above the chart)", xy=(t, top), xycoords="data", xytext=(8, -12),
+                        textcoords="offset points", ha="left", fontsize=8, color=colors[name])
+            ax.scatter([t], [top], marker="^", s=60, color=colors[name], clip_on=False, zorder=4,
+                       edgecolors="black" if on else "none", label=name)
+            continue
         ax.scatter([t], [e], s=70 if on else 40, color=colors[name], edgecolors="black" if on else "none",
                    linewidths=1.2, zorder=3, label=name)
-        ax.annotate(name, (t, e), textcoords="offset points", xytext=(5, 4), fontsize=8)
-    fx = [xy[i][0] for i in front]
-    fy = [xy[i][1] for i in front]
-    if len(front) > 1:
+        if on:
+            dy = 6 if rank % 2 == 0 else -11
+            ax.annotate(name, (t, e), textcoords="offset points", xytext=(5, dy), fontsize=8)
+    fr = sorted(front, key=lambda k: xy[k][0])
+    fx = [xy[k][0] for k in fr]
+    fy = [min(xy[k][1], top) for k in fr]
+    if len(fr) > 1:
         ax.step(fx, fy, where="post", color="black", lw=1, ls="--", zorder=2, label="Pareto front")
     else:
         ax.plot(fx, fy, ls="none", marker="o", mfc="none", mec="black", ms=12, label="Pareto front")
     times = [t for t, _ in xy]
     if min(times) > 0 and max(times) / min(times) > 4:
         ax.set_xscale("log")
-    errs = [e for _, e in xy]
-    if min(errs) > 0 and max(errs) / min(errs) > 20:
-        ax.set_yscale("log")
+    ax.set_ylim(bottom, top)
     ax.set_xlabel("time per frame (ms, median wall clock)")
     ax.set_ylabel(metric_label)
     ax.grid(True, alpha=0.3, which="both")
@@ -70,13 +88,23 @@ def method_colors(data):
 
 
 def figure(title, rows_by_metric, colors, note, path):
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=100)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.4), dpi=100)
     for ax, (metric, label) in zip(axes, PANELS):
         chart(ax, rows_by_metric[metric], label, colors)
     fig.suptitle(title, fontsize=11)
+    # one legend for both panels, under them (every method, the front's marker)
+    handles, labels = {}, []
+    for ax in axes:
+        for h, l in zip(*ax.get_legend_handles_labels()):
+            if l not in handles:
+                handles[l] = h
+                labels.append(l)
+    if labels:
+        fig.legend([handles[l] for l in labels], labels, loc="lower center", ncol=min(8, len(labels)), fontsize=8,
+                   frameon=False, bbox_to_anchor=(0.5, 0.055 if note else 0.0))
     if note:
         fig.text(0.01, 0.01, note, fontsize=8, color="#a00")
-    fig.tight_layout(rect=(0, 0.04 if note else 0, 1, 0.95))
+    fig.tight_layout(rect=(0, 0.12 if note else 0.08, 1, 0.95))
     fig.savefig(path)
     plt.close(fig)
 
@@ -146,7 +174,12 @@ def main():
                 if f["method"].startswith("("):
                     ax.plot(xs, ys, ls="--", color="grey", lw=1, label=f["method"])
                     continue
-                ax.plot(xs, ys, marker="o", ms=3, color=colors.get(f["method"], "k"), label=f["method"])
+                col = colors.get(f["method"], "k")
+                ax.plot(xs, ys, marker="o", ms=3, color=col, label=f["method"])
+                nl = f.get("noise_limited") or []
+                hx = [x for x, n in zip(xs, nl) if n]
+                if hx:  # noise-limited levels: hollow, larger markers
+                    ax.plot(hx, [ys[x] for x in hx], ls="none", marker="o", ms=7, mfc="white", mec=col, zorder=3)
                 for x, st in zip(xs, f["status"]):
                     if st != "ok":
                         ax.plot([x], [thr or 0], marker="x", color=colors.get(f["method"], "k"), ms=8)
@@ -164,8 +197,8 @@ def main():
                 ax.legend(fontsize=7)
         for k in range(n, rows_n * cols):
             axes[k // cols][k % cols].axis("off")
-        fig.suptitle(f"stability sweep: {axis} (red dotted: fail threshold {thr:g})" if thr is not None else axis,
-                     fontsize=10)
+        fig.suptitle((f"stability sweep: {axis} (red dotted: fail threshold {thr:g}; hollow: noise-limited; "
+                      "grey dashed: the reference's own noise)") if thr is not None else axis, fontsize=10)
         fig.tight_layout()
         fig.savefig(os.path.join(charts, f"sweep_{axis}.png"))
         plt.close(fig)

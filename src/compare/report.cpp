@@ -304,6 +304,8 @@ std::vector<FailRow> fail_table(const Report& r) {
         for (auto& p : pts) {
           f.levels.push_back(p.first);
           f.values.push_back(p.second->ok() ? mc->get(*p.second) : kNaN);
+          f.lin_values.push_back(p.second->ok() ? p.second->m.rmse_lin : kNaN);
+          f.tm_values.push_back(p.second->ok() ? p.second->m.rmse_tm : kNaN);
           f.level_status.push_back(p.second->status);
         }
         per.push_back(std::move(f));
@@ -317,7 +319,7 @@ std::vector<FailRow> fail_table(const Report& r) {
         all.method = (*r.methods)[mi].name;
         all.levels = per[0].levels;
         for (size_t li = 0; li < all.levels.size(); ++li) {
-          double s = 0;
+          double s = 0, sl = 0, st_ = 0;
           int n = 0;
           std::string st = "ok";
           for (auto& f : per) {
@@ -325,17 +327,34 @@ std::vector<FailRow> fail_table(const Report& r) {
             if (it == f.levels.end()) continue;
             size_t k = it - f.levels.begin();
             if (f.level_status[k] != "ok") st = f.level_status[k];
-            else s += f.values[k], ++n;
+            else s += f.values[k], sl += f.lin_values[k], st_ += f.tm_values[k], ++n;
           }
           all.values.push_back(n && st == "ok" ? s / n : kNaN);
+          all.lin_values.push_back(n && st == "ok" ? sl / n : kNaN);
+          all.tm_values.push_back(n && st == "ok" ? st_ / n : kNaN);
           all.level_status.push_back(st);
         }
         per.insert(per.begin(), std::move(all));
       }
-      // the reference's noise at each level, for rmse_tm and rmse_lin: errors near it are noise
-      if (mi == 0 && (mc->name == std::string("rmse_tm") || mc->name == std::string("rmse_lin"))) {
-        const bool tm = mc->name == std::string("rmse_tm");
-        std::vector<FailRow> noise;
+      // The reference's noise at each level. A level is noise-limited where the
+      // method's linear RMSE is below 2x the reference's linear noise and its
+      // tone-mapped RMSE below 2.5x the tone-mapped noise: then the error says more
+      // about the reference than about the method. (Both: the linear noise is
+      // dominated by highlights, and the tone-mapped estimate misses speckle, a
+      // rare hit on a light clipping to 1.)
+      const bool tm = mc->name == std::string("rmse_tm"), lin = mc->name == std::string("rmse_lin");
+      auto noise_of = [&](const std::string& scene, double L, bool in_tm) {
+        double v = 0;
+        int cnt = 0;
+        for (auto& c : *r.cases)
+          if (c->axis == axis && c->level == L && (scene == "all (mean)" || c->scene == scene)) {
+            double x = in_tm ? c->ref_noise_tm : c->ref_noise_lin;
+            if (!std::isnan(x)) v += x, ++cnt;
+          }
+        return cnt ? v / cnt : kNaN;
+      };
+      auto noise_at = [&](const std::string& scene, double L) { return tm || lin ? noise_of(scene, L, tm) : kNaN; };
+      if (mi == 0 && (tm || lin)) {
         for (auto& f : per) {
           FailRow n;
           n.axis = axis;
@@ -343,30 +362,30 @@ std::vector<FailRow> fail_table(const Report& r) {
           n.method = "(reference noise)";
           n.levels = f.levels;
           for (double L : f.levels) {
-            double v = kNaN;
-            int cnt = 0;
-            for (auto& c : *r.cases)
-              if (c->axis == axis && c->level == L && (f.scene == "all (mean)" || c->scene == f.scene)) {
-                double x = tm ? c->ref_noise_tm : c->ref_noise_lin;
-                if (!std::isnan(x)) v = (cnt ? v : 0) + x, ++cnt;
-              }
-            n.values.push_back(cnt ? v / cnt : kNaN);
+            n.values.push_back(noise_at(f.scene, L));
             n.level_status.push_back("ok");
+            n.noise_limited.push_back(false);
           }
-          noise.push_back(std::move(n));
+          out.push_back(std::move(n));
         }
-        for (auto& n : noise) out.push_back(std::move(n));
       }
       for (auto& f : per) {
-        if (f.method == "(reference noise)") continue;
+        for (size_t k = 0; k < f.levels.size(); ++k) {
+          double nl = noise_of(f.scene, f.levels[k], false), nt = noise_of(f.scene, f.levels[k], true);
+          f.noise_limited.push_back(!std::isnan(nl) && !std::isnan(nt) && f.level_status[k] == "ok" &&
+                                    f.lin_values[k] < 2 * nl && f.tm_values[k] < 2.5 * nt);
+        }
         double v0 = f.values.empty() ? kNaN : f.values[0];
         for (size_t k = 0; k < f.levels.size(); ++k) {
           std::string L = fmt(f.levels[k]);
           if (f.fails_at.empty()) {
             if (f.level_status[k] != "ok") f.fails_at = L + " (" + f.level_status[k] + ")";
-            else if (f.values[k] > r.opt->fail_threshold) f.fails_at = L;
+            else if (f.values[k] > r.opt->fail_threshold) {
+              if (!f.noise_limited[k]) f.fails_at = L;
+              else if (f.unclear_at.empty()) f.unclear_at = L;
+            }
           }
-          if (f.rises_at.empty() && !std::isnan(v0) && f.level_status[k] == "ok" &&
+          if (f.rises_at.empty() && !std::isnan(v0) && f.level_status[k] == "ok" && !f.noise_limited[k] &&
               f.values[k] > r.opt->rise_factor * v0 && f.values[k] - v0 > r.opt->rise_min)
             f.rises_at = L;
         }
@@ -483,7 +502,7 @@ void write_tables(Report& r) {
   for (auto& c : *r.cases) {
     nlohmann::json cj = {{"id", c->id}, {"scene", c->scene}, {"axis", c->axis}, {"level", num_json(c->level)},
                          {"run", c->run}, {"scene_file", c->scene_path}, {"input", c->input},
-                         {"reference", c->reference}, {"error", c->error}, {"cache_hit", c->cache_hit},
+                         {"reference", c->reference}, {"reference_b", c->reference_b}, {"error", c->error}, {"cache_hit", c->cache_hit},
                          {"cache_entry", c->cache_entry}, {"trace_s", c->trace_s}, {"width", c->width},
                          {"height", c->height}, {"max_coc_px", num_json(c->max_coc)},
                          {"band_fraction", num_json(c->band_fraction)}, {"highlights", c->n_highlights},
@@ -503,7 +522,8 @@ void write_tables(Report& r) {
     for (double x : f.values) v.push_back(num_json(x));
     j["where_methods_fail"].push_back({{"axis", f.axis}, {"scene", f.scene}, {"method", f.method},
                                        {"levels", f.levels}, {"values", v}, {"status", f.level_status},
-                                       {"fails_at", f.fails_at}, {"rises_at", f.rises_at}});
+                                       {"noise_limited", f.noise_limited},
+                                       {"fails_at", f.fails_at}, {"unclear_at", f.unclear_at}, {"rises_at", f.rises_at}});
   }
   j["warnings"] = r.warnings;
   {
@@ -514,16 +534,18 @@ void write_tables(Report& r) {
 
   if (!r.fail.empty()) {
     std::ofstream f(out + "/where_methods_fail.csv.tmp");
-    f << "axis,scene,method,metric,fail_threshold,fails_at,rises_at,levels,values\n";
+    f << "axis,scene,method,metric,fail_threshold,fails_at,unclear_at,rises_at,levels,values,noise_limited_levels\n";
     for (auto& x : r.fail) {
-      std::string lv, vv;
+      std::string lv, vv, nl;
       for (size_t k = 0; k < x.levels.size(); ++k) {
         lv += (k ? " " : "") + fmt(x.levels[k]);
         vv += (k ? " " : "") + (x.level_status[k] == "ok" ? fmt(x.values[k], 4) : x.level_status[k]);
+        if (k < x.noise_limited.size() && x.noise_limited[k]) nl += (nl.empty() ? "" : " ") + fmt(x.levels[k]);
       }
       f << x.axis << "," << csv_field(x.scene) << "," << x.method << "," << r.opt->sweep_metric << ","
         << fmt(r.opt->fail_threshold) << "," << csv_field(x.fails_at.empty() ? "-" : x.fails_at) << ","
-        << csv_field(x.rises_at.empty() ? "-" : x.rises_at) << "," << csv_field(lv) << "," << csv_field(vv) << "\n";
+        << csv_field(x.unclear_at.empty() ? "-" : x.unclear_at) << "," << csv_field(x.rises_at.empty() ? "-" : x.rises_at) << "," << csv_field(lv) << "," << csv_field(vv) << ","
+        << csv_field(nl) << "\n";
     }
     f.close();
     fs::rename(out + "/where_methods_fail.csv.tmp", out + "/where_methods_fail.csv");
@@ -612,13 +634,14 @@ void write_html(Report& r) {
        "body{font-family:sans-serif;margin:1.5em;max-width:1600px;color:#222}\n"
        "table{border-collapse:collapse;font-size:12px;margin:.5em 0}td,th{border:1px solid #ccc;padding:2px 5px;"
        "text-align:right}th{background:#eee}td:first-child,td:nth-child(2){text-align:left}\n"
-       ".ok{color:#060}.bad{color:#b00;text-align:left}.best{background:#dfd;font-weight:bold}.fail{background:#fdd}"
+       ".noisy{color:#999;font-style:italic}.ok{color:#060}.bad{color:#b00;text-align:left}.best{background:#dfd;font-weight:bold}.fail{background:#fdd}"
        ".missing{color:#999}\nimg{image-rendering:pixelated;margin:2px}img.chart{max-width:100%;image-rendering:auto}\n"
        ".grid td{text-align:center;vertical-align:top;font-size:11px}\nsmall{color:#666}code{background:#f4f4f4}\n"
        ".warn{background:#fff3cd;padding:.5em;border:1px solid #e0c060}\n</style></head><body>\n";
   h << "<h1>bokeh compare</h1>\n<p><code>" << html(r.opt->command_line) << "</code><br>bokeh " << BOKEH_VERSION << ", "
     << std::thread::hardware_concurrency() << " hardware threads, -j " << r.opt->jobs << ", time = median of "
-    << r.opt->repeat << " run(s) (wall clock of the subprocess), " << cell(r.seconds, 3) << " s in all.</p>\n";
+    << r.opt->repeat << " run(s)" << (r.fail.empty() ? "" : " (sweep: " + std::to_string(r.opt->sweep_repeat) + ")")
+    << " (wall clock of the subprocess), " << cell(r.seconds, 3) << " s in all.</p>\n";
   if (!r.warnings.empty()) {
     h << "<div class=warn><b>Warnings</b><ul>";
     for (auto& w : r.warnings) h << "<li>" << html(w) << "</li>";
@@ -650,7 +673,7 @@ void write_html(Report& r) {
     h << c.width << "x" << c.height << ", max sprite radius " << cell(c.max_coc, 3) << " px, edge band "
       << cell(100 * c.band_fraction, 3) << "% of the frame, " << c.n_highlights << " highlight(s) (" << c.n_isolated
       << " isolated), linear peak " << cell(c.ctx->peak, 4)
-      << ", reference noise (RMS standard error of its pixels; an upper bound for stratified samples): linear "
+      << ", reference noise (RMS; from two seeds, or the reference's var.* channels): linear "
       << cell(c.ref_noise_lin, 3) << ", tone-mapped " << cell(c.ref_noise_tm, 3) << "</p>\n";
     h << img_tag(out + "/charts/chart_" + c.id + ".png", "error against time, " + c.id, "chart") << "\n";
     std::vector<const RunRow*> rows;
@@ -688,7 +711,10 @@ void write_html(Report& r) {
       << "</code>. <b>fails at</b>: the first level where it exceeds " << cell(r.opt->fail_threshold)
       << " (or the run did not succeed); <b>rises at</b>: the first level where it exceeds " << cell(r.opt->rise_factor)
       << " times its value at the first level, and by more than " << cell(r.opt->rise_min)
-      << ". Axes: <b>coc</b> = the largest sprite radius in the frame (px), set through the f-number and re-traced; "
+      << ". Grey italic: <i>noise-limited</i> levels, where the method's linear RMSE is below 2x the "
+         "reference's own linear noise and its tone-mapped RMSE below 2.5x the tone-mapped noise (half the RMS "
+         "difference of the two references; the first row of each axis shows it in the table's metric), so that the error says more about the reference than about the "
+         "method. They neither fail nor rise; <b>unclear at</b> is the first of them above the threshold. Axes: <b>coc</b> = the largest sprite radius in the frame (px), set through the f-number and re-traced; "
          "<b>edge</b> = Gaussian blur of the input depth (sigma px, in 1/z) against the clean reference; "
          "<b>noise</b> = relative Gaussian noise on the input depth (sigma, z' = z (1 + sigma n)).</p>\n";
     for (const char* axis : {"coc", "edge", "noise"}) {
@@ -699,15 +725,17 @@ void write_html(Report& r) {
       h << "<h3>" << axis << "</h3>\n" << img_tag(out + "/charts/sweep_" + axis + ".png", std::string("sweep ") + axis, "chart")
         << "\n<table><tr><th>method</th><th>scene</th>";
       for (double L : fr[0]->levels) h << "<th>" << cell(L) << "</th>";
-      h << "<th>fails at</th><th>rises at</th></tr>\n";
+      h << "<th>fails at</th><th title='first level above the threshold where the reference noise decides'>unclear at</th><th>rises at</th></tr>\n";
       for (auto* f : fr) {
         h << "<tr><td>" << html(f->method) << "</td><td>" << html(f->scene) << "</td>";
         for (size_t k = 0; k < f->values.size(); ++k) {
           bool bad = f->level_status[k] != "ok" || f->values[k] > r.opt->fail_threshold;
-          h << "<td" << (bad ? " class=fail" : "") << ">"
+          bool noisy = k < f->noise_limited.size() && f->noise_limited[k];
+          h << "<td" << (noisy ? " class=noisy" : bad ? " class=fail" : "") << ">"
             << (f->level_status[k] == "ok" ? cell(f->values[k]) : html(f->level_status[k])) << "</td>";
         }
         h << "<td>" << (f->fails_at.empty() ? "&ndash;" : html(f->fails_at)) << "</td><td>"
+          << (f->unclear_at.empty() ? "&ndash;" : html(f->unclear_at)) << "</td><td>"
           << (f->rises_at.empty() ? "&ndash;" : html(f->rises_at)) << "</td></tr>\n";
       }
       h << "</table>\n";

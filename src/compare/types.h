@@ -22,6 +22,7 @@ struct CaseData {
   bool run = true;          // false: prepared only as the base of sweep variants
   int base = -1;            // sweep variants: the case they derive from
   std::string scene_path, input, reference;
+  std::string reference_b;  // a second reference (another seed), or empty
   std::string error;        // preparation failed: every method's row says so
   bool traced = false, cache_hit = false;
   std::string cache_entry;
@@ -39,9 +40,12 @@ struct CaseData {
   double max_coc = kNaN;    // max |signed sprite radius| over the frame, px
   double band_fraction = kNaN;
   int n_highlights = 0, n_isolated = 0;
-  double ref_noise_lin = kNaN;  // sqrt(mean var) of the reference (from its var.* channels; an upper
-                                //   bound when stratified: the variance estimate assumes independent samples)
-  double ref_noise_tm = kNaN;   // the same through the tone map
+  // The reference's noise (RMS over pixels and RGB): from two references, half
+  // their RMS difference (the noise of their mean); from one, its var.*
+  // channels if it has them (an overestimate for stratified samples, an
+  // underestimate where few samples hit a light).
+  double ref_noise_lin = kNaN;
+  double ref_noise_tm = kNaN;   // the same on the tone-mapped images
   std::map<std::string, std::string> placeholders;
 };
 
@@ -67,7 +71,10 @@ struct FailRow {
   std::string axis, scene, method;
   std::vector<double> levels, values;
   std::vector<std::string> level_status;  // "ok" or the failure
+  std::vector<double> lin_values, tm_values;  // linear and tone-mapped RMSE at each level (for noise_limited)
+  std::vector<bool> noise_limited;        // RMSE below 2x (linear) and 2.5x (tone-mapped) the reference's noise
   std::string fails_at, rises_at;         // a level, or "" when not within the sweep
+  std::string unclear_at;                 // the first noise-limited level above the threshold (before fails_at)
 };
 
 struct Report {
