@@ -42,12 +42,14 @@ struct Part {
   std::vector<std::string> chans;
   std::vector<std::vector<float>> data;  // each w * h, planar
   std::vector<bool> half;                // empty = all float
+  std::map<std::string, std::string> strings = {};  // this part's own attributes
 };
 
 struct Layout {
   int w = 0, h = 0, x = 0, y = 0;      // data window
   int fw = 0, fh = 0, fx = 0, fy = 0;  // display window (0 = the data window)
   std::string compression = "zip";
+  int tile = 0;  // tile size; 0 = scanline
   std::map<std::string, std::string> strings;
   std::map<std::string, float> floats;
   std::map<std::string, std::vector<float>> matrices;  // 16 floats
@@ -68,6 +70,8 @@ void write_exr(const std::string& path, const Layout& L, const std::vector<Part>
       for (bool hf : p.half) s.channelformats.push_back(hf ? OIIO::TypeDesc::HALF : OIIO::TypeDesc::FLOAT);
     }
     if (parts.size() > 1) s.attribute("name", p.name);
+    if (L.tile) { s.tile_width = L.tile; s.tile_height = L.tile; }
+    for (auto& kv : p.strings) s.attribute(kv.first, kv.second);
     s.attribute("compression", L.compression);
     for (auto& kv : L.strings) s.attribute(kv.first, kv.second);
     for (auto& kv : L.floats) s.attribute(kv.first, kv.second);
@@ -167,7 +171,9 @@ void write_shot_frame(const std::string& path, int frame, int W = 40, int H = 30
       int sx = 8 + (frame % 10) * 2;
       if (x >= sx && x < sx + 8 && y >= 10 && y < 18) { r[i] = 5.f; g[i] = 4.f; b[i] = 2.f; z[i] = 1.f; }
     }
-  write_exr(path, {W, H}, {{"", {"R", "G", "B", "A", "Z"}, {r, g, b, a, z}, {}}});
+  Layout L;
+  L.w = W; L.h = H;
+  write_exr(path, L, {{"", {"R", "G", "B", "A", "Z"}, {r, g, b, a, z}, {}}});
 }
 
 }  // namespace
@@ -367,12 +373,15 @@ TEST(Aov, PassesAddUpAfterDefocusAndDataIsBitIdentical) {
   // before defocus: the passes add up exactly
   for (int i = 0; i < n; ++i) ASSERT_EQ(dr[i] + sr[i] + er[i], br[i]);
   std::string d = dir("aov"), in = d + "/aov.exr", out = d + "/aov_dof.exr";
-  write_exr(in, {AW, AH},
+  Layout AL;
+  AL.w = AW; AL.h = AH;
+  AL.tile = 16;  // tiled in, tiled out
+  write_exr(in, AL,
             {{"rgba", {"R", "G", "B", "A"}, {br, bg, bb, ba}, {}},
              {"light", {"diffuse.R", "diffuse.G", "diffuse.B", "specular.R", "specular.G", "specular.B", "emission.R",
                         "emission.G", "emission.B"}, {dr, dg, db, sr, sg, sb, er, eg, eb}, {}},
              {"data", {"depth.Z", "crypto00.R", "crypto00.G", "crypto00.B", "crypto00.A", "objectId", "N.X", "N.Y", "N.Z"},
-              {z, c0, c1, c2, c3, oid, nx, ny, nz}, {}}});
+              {z, c0, c1, c2, c3, oid, nx, ny, nz}, {}, {{"cryptomatte/abc1234/name", "crypto00"}}}});
   auto r = bt::run_bokeh("render " + in + " -o " + out + kArtist + " -v");
   ASSERT_EQ(r.status, 0) << r.output;
   EXPECT_NE(r.output.find("layer diffuse: colour"), std::string::npos) << r.output;
@@ -382,6 +391,9 @@ TEST(Aov, PassesAddUpAfterDefocusAndDataIsBitIdentical) {
   EXPECT_EQ(o.parts[1].get_string_attribute("name"), "light");
   EXPECT_EQ(o.part_of["specular.G"], 1);
   EXPECT_EQ(o.part_of["crypto00.R"], 2);
+  EXPECT_EQ(o.parts[2].get_string_attribute("cryptomatte/abc1234/name"), "crypto00");  // each part's own header
+  EXPECT_EQ(o.parts[0].get_string_attribute("cryptomatte/abc1234/name"), "");
+  EXPECT_EQ(o.parts[1].tile_width, 16);
   float peak = 0, changed = 0, worst = 0;
   for (int i = 0; i < n; ++i) {
     peak = std::max(peak, o["R"][i]);

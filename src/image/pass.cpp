@@ -224,7 +224,15 @@ RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
   for (int i = 0; i < 4; ++i) rp.color_names[i] = cr[i] ? cr[i]->name : "";
   for (int i = 0; i < 4; ++i) rp.color_half[i] = cr[i] && cr[i]->half;
   rp.color_part = cr[0]->part;
-  for (auto& sp : fi.parts) rp.parts.push_back({sp.get_string_attribute("name", ""), sp.width, sp.height, sp.x, sp.y});
+  for (auto& sp : fi.parts) {
+    PartInfo pi;
+    pi.name = sp.get_string_attribute("name", "");
+    pi.width = sp.width; pi.height = sp.height; pi.x0 = sp.x; pi.y0 = sp.y;
+    pi.tile_width = sp.tile_width; pi.tile_height = sp.tile_height;
+    pi.metadata = std::shared_ptr<void>(new OIIO::ParamValueList(sp.extra_attribs),
+                                        [](void* p) { delete static_cast<OIIO::ParamValueList*>(p); });
+    rp.parts.push_back(std::move(pi));
+  }
   rp.compression = csp.get_string_attribute("compression", "");
   rp.metadata = new OIIO::ParamValueList(csp.extra_attribs);
   for (const auto& pv : csp.extra_attribs) rp.attributes[pv.name().string()] = pv.get_string(1 << 20);
@@ -365,7 +373,10 @@ void commit(const std::string& tmp, const std::string& path) {
 
 namespace {
 
-OIIO::ImageSpec part_spec(int width, int height, const std::vector<const Channel*>& channels, const WriteOptions& opt) {
+// `part`: the source part whose header (attributes, tiling) this output part
+// follows (-1: the colour part's).
+OIIO::ImageSpec part_spec(int width, int height, const std::vector<const Channel*>& channels, const WriteOptions& opt,
+                          int part) {
   const int nch = (int)channels.size();
   // each channel in its own format: Channel::half (the caller decides)
   bool any_half = false, all_half = true;
@@ -386,7 +397,18 @@ OIIO::ImageSpec part_spec(int width, int height, const std::vector<const Channel
     spec.x = s.x0; spec.y = s.y0;
     spec.full_x = s.full_x; spec.full_y = s.full_y;
     spec.full_width = s.full_width; spec.full_height = s.full_height;
-    if (auto* md = static_cast<const OIIO::ParamValueList*>(s.metadata))
+    const PartInfo* pi = nullptr;
+    if (part < 0) part = s.color_part;
+    if (part >= 0 && part < (int)s.parts.size()) pi = &s.parts[part];
+    // tiling as in the input part (when the output has the part's size)
+    if (pi && pi->tile_width > 0 && pi->tile_height > 0) {
+      spec.tile_width = pi->tile_width;
+      spec.tile_height = pi->tile_height;
+      spec.tile_depth = 1;
+    }
+    const OIIO::ParamValueList* md = pi && pi->metadata ? static_cast<const OIIO::ParamValueList*>(pi->metadata.get())
+                                                        : static_cast<const OIIO::ParamValueList*>(s.metadata);
+    if (md)
       for (const auto& pv : *md) {
         std::string n = pv.name().string();
         if (n == "compression" || n == "name" || n == "type" || n == "version" || n == "view" ||
@@ -437,7 +459,7 @@ void write_exr_atomic(const std::string& path, int width, int height, const std:
   std::vector<OIIO::ImageSpec> specs;
   std::vector<std::string> used_names;
   for (size_t g = 0; g < groups.size(); ++g) {
-    specs.push_back(part_spec(width, height, groups[g], opt));
+    specs.push_back(part_spec(width, height, groups[g], opt, part_ids.size() > 1 ? part_ids[g] : -1));
     if (part_ids.size() > 1) {
       int id = part_ids[g];
       std::string nm;

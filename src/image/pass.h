@@ -3,6 +3,7 @@
 // OpenImageIO.
 #pragma once
 #include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -24,6 +25,8 @@ struct Channel {
 struct PartInfo {
   std::string name;         // the part's "name" attribute ("" when unnamed)
   int width = 0, height = 0, x0 = 0, y0 = 0;
+  int tile_width = 0, tile_height = 0;  // 0: scanline
+  std::shared_ptr<void> metadata;       // the part's OIIO::ParamValueList (its own header attributes)
 };
 
 struct RenderPass {
