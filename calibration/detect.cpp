@@ -108,9 +108,28 @@ Detection detect_discs(const std::vector<Photo>& photos, const DetectOptions& op
           harea += cv::contourArea(hull);
         }
         double solidity = harea > 0 ? carea / harea : 1;
-        if (contours.size() > 1 || solidity < 0.88) {
-          char b2[128];
-          std::snprintf(b2, sizeof b2, "overlaps another disc (blob not convex: solidity %.2f < 0.88)", solidity);
+        // the deepest dent of the outline: two overlapping discs leave a waist
+        double depth = 0;
+        for (auto& ct : contours) {
+          if (ct.size() < 8) continue;
+          std::vector<int> hull_idx;
+          cv::convexHull(ct, hull_idx, false, false);
+          std::sort(hull_idx.begin(), hull_idx.end());
+          if (hull_idx.size() < 3) continue;
+          std::vector<cv::Vec4i> defects;
+          try {
+            cv::convexityDefects(ct, hull_idx, defects);
+          } catch (const cv::Exception&) {
+            defects.clear();
+          }
+          for (auto& df : defects) depth = std::max(depth, df[3] / 256.0);
+        }
+        const double max_depth = std::max(1.6, 0.12 * a);
+        if (contours.size() > 1 || solidity < 0.88 || depth > max_depth) {
+          char b2[160];
+          std::snprintf(b2, sizeof b2,
+                        "overlaps another disc (blob not convex: solidity %.2f (min 0.88), dent %.1f px (max %.1f))",
+                        solidity, depth, max_depth);
           c.ok = false;
           c.why = b2;
         } else if (d.saturated_share > opt.max_saturated) {

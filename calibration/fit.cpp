@@ -18,6 +18,9 @@
 namespace bokeh::fit {
 
 namespace {
+}  // namespace
+std::vector<double> normalised_profile(const Profile& p, int bins);
+namespace {
 
 // ---- one model configuration ----
 struct Config {
@@ -144,7 +147,12 @@ inline double eval_prepared(const Prepared& m, double x, double y) {
   const double e = rho > 1e-6f ? d * (1.0 - rho) / rho : 1e3;
   if (e < -6 * m.se) return m.bg;
   const double edge = 0.5 * std::erfc(-e / (M_SQRT2 * m.se));
-  const double p = bk_profile_eval(m.P, rho < 1.f ? rho : 1.f);
+  // the blur acts on the profile too (a finite light, the pixel's box):
+  // a three-point radial average with the blur's variance, 2 delta^2 / 3 = se^2
+  const float rc = rho < 1.f ? rho : 1.f;
+  const float dl = (float)(1.2247 * m.se / m.R);
+  const float r0 = std::fabs(rc - dl), r1 = rc + dl < 1.f ? rc + dl : 1.f;
+  const double p = (bk_profile_eval(m.P, r0) + bk_profile_eval(m.P, rc) + bk_profile_eval(m.P, r1)) / 3.0;
   return m.bg + m.A * p * edge;
 }
 
@@ -306,6 +314,40 @@ void default_profile(const Config& c, std::vector<double>& p) {
     case ProfileFamily::Table: std::fill(p.begin(), p.end(), 1.0); break;
     default: break;
   }
+}
+
+// The family's parameters closest (normalised L2) to a profile, by grid search.
+std::vector<double> match_family(const Config& c, const Profile& target) {
+  std::vector<double> best;
+  default_profile(c, best);
+  const int np = profile_size(c);
+  if (np == 0) return best;
+  auto tv = normalised_profile(target, 32);
+  double bestd = INFINITY;
+  auto try_p = [&](std::vector<double> p) {
+    Profile pr = make_profile(c, p.data());
+    auto v = normalised_profile(pr, 32);
+    double d = 0;
+    for (int i = 0; i < 32; ++i) d += (v[i] - tv[i]) * (v[i] - tv[i]);
+    if (d < bestd) bestd = d, best = p;
+  };
+  const int G = 24;
+  for (int i = 0; i <= G; ++i) {
+    double u = (double)i / G;
+    switch (c.fam) {
+      case ProfileFamily::Gaussian: try_p({0.08 + 1.5 * u * u}); break;
+      case ProfileFamily::RampUp:
+      case ProfileFamily::RampDown: try_p({u}); break;
+      case ProfileFamily::Donut:
+        for (int j = 0; j <= G; ++j) try_p({0.85 * u, (double)j / G});
+        break;
+      case ProfileFamily::Rim:
+        for (int j = 0; j <= G; ++j) try_p({6.0 * u, 0.04 + 0.9 * j / G});
+        break;
+      default: break;
+    }
+  }
+  return best;
 }
 
 Solved solve(State& st, const Geometry& geo, const std::vector<Photo>& photos, const FitOptions& opt,
@@ -643,11 +685,38 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
       c.knots = k;
       fams.push_back(c);
     }
+    // tables first (they find the radius whatever the shape), then every
+    // family started from its best match to the best table's profile, on the
+    // table's geometry: the comparison is between optima, not starting points
+    State best_table;
+    double best_table_bic = INFINITY;
     for (const Config& c : fams) {
+      if (c.fam != ProfileFamily::Table) continue;
       State s = base_p;
       s.cfg = c;
       default_profile(c, s.prof[0]);
       default_profile(c, s.prof[1]);
+      Solved r = solve(s, geo, photos, opt, true);
+      add_cand("profile", s.cfg, r, s.cfg.profile_name());
+      if (r.converged && r.bic < best_table_bic) best_table = s, best_table_bic = r.bic;
+      if (r.converged && r.bic < bests.bic) best = s, bests = r, chosen = res.candidates.size() - 1;
+    }
+    for (const Config& c : fams) {
+      if (c.fam == ProfileFamily::Table) continue;
+      State s = std::isfinite(best_table_bic) ? best_table : base_p;
+      s.cfg = c;
+      for (int side = 0; side < 2; ++side) {
+        default_profile(c, s.prof[side]);
+        if (std::isfinite(best_table_bic))
+          s.prof[side] = match_family(c, make_profile(best_table.cfg, best_table.prof[side].data()));
+      }
+      // the table's scale A carries its own normalisation: rescale A to the family's
+      if (std::isfinite(best_table_bic)) {
+        Profile pt = make_profile(best_table.cfg, best_table.prof[0].data());
+        Profile pf = make_profile(c, s.prof[0].data());
+        double ratio = pt.moment1() / std::max(1e-9, pf.moment1());
+        for (auto& d : s.discs) d.g[4] *= ratio;
+      }
       Solved r = solve(s, geo, photos, opt, true);
       add_cand("profile", s.cfg, r, s.cfg.profile_name());
       if (r.converged && r.bic < bests.bic) best = s, bests = r, chosen = res.candidates.size() - 1;
