@@ -607,6 +607,7 @@ int cmd_render(int argc, char** argv) {
   const std::string out_path = args.get("--output");
   if (out_path.empty()) throw UsageError("-o OUT.exr is required");
   FrameRenderer fr(args);
+  remove_temporaries_on_signal();
   if (sequence) return run_sequence(args, fr, in_p, argc, argv);
 
   if (access(dir_of(out_path).c_str(), W_OK) != 0)

@@ -6,7 +6,9 @@
 #include <OpenImageIO/imageio.h>
 #include <algorithm>
 #include <cmath>
+#include <csignal>
 #include <cstdio>
+#include <cstring>
 #include <ctime>
 #include <limits>
 #include <sstream>
@@ -352,6 +354,27 @@ DepthStats convert_depth(std::vector<float>& depth, int width, int height, int x
 
 namespace {
 
+// The temporary being written, for the signal handler (a farm's SIGTERM on a
+// time limit, Ctrl-C): it is removed before the process dies.
+char g_tmp[4096];
+volatile sig_atomic_t g_tmp_set = 0;
+
+void on_fatal_signal(int sig) {
+  if (g_tmp_set) unlink(g_tmp);
+  std::signal(sig, SIG_DFL);
+  std::raise(sig);
+}
+
+struct TempGuard {
+  explicit TempGuard(const std::string& t) {
+    if (t.size() < sizeof g_tmp) {
+      std::memcpy(g_tmp, t.c_str(), t.size() + 1);
+      g_tmp_set = 1;
+    }
+  }
+  ~TempGuard() { g_tmp_set = 0; }
+};
+
 std::string temp_path_for(const std::string& path) {
   // same directory (so the rename is atomic), same extension (so OIIO picks the format)
   size_t slash = path.find_last_of('/');
@@ -473,6 +496,7 @@ void write_exr_atomic(const std::string& path, int width, int height, const std:
     }
   }
   std::string tmp = temp_path_for(path);
+  TempGuard guard(tmp);
   auto out = OIIO::ImageOutput::create(tmp);
   if (!out) throw Error(path + ": cannot create an EXR writer: " + OIIO::geterror());
   bool ok = specs.size() == 1 ? out->open(tmp, specs[0]) : out->open(tmp, (int)specs.size(), specs.data());
@@ -511,6 +535,7 @@ void write_preview(const std::string& path, int width, int height, const std::ve
       px[i * 3 + c] = (unsigned char)std::lround(v * 255.f);
     }
   std::string tmp = temp_path_for(path);
+  TempGuard guard(tmp);
   auto out = OIIO::ImageOutput::create(tmp);
   if (!out) throw Error(path + ": cannot create a writer for this extension: " + OIIO::geterror());
   OIIO::ImageSpec spec(width, height, 3, OIIO::TypeDesc::UINT8);
@@ -523,6 +548,10 @@ void write_preview(const std::string& path, int width, int height, const std::ve
   }
   out.reset();
   commit(tmp, path);
+}
+
+void remove_temporaries_on_signal() {
+  for (int sig : {SIGTERM, SIGINT, SIGHUP}) std::signal(sig, on_fatal_signal);
 }
 
 }  // namespace bokeh

@@ -113,4 +113,8 @@ void write_preview(const std::string& path, int width, int height, const std::ve
 
 bool file_exists(const std::string& path);
 
+// On SIGTERM, SIGINT or SIGHUP, remove the temporary of a write in progress
+// before dying (a farm's time limit must not leave a hidden partial file).
+void remove_temporaries_on_signal();
+
 }  // namespace bokeh
