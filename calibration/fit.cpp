@@ -3,6 +3,7 @@
 // parameters, censored saturated pixels, a robust loss, and model selection
 // by BIC (docs/fit.md).
 #include <ceres/ceres.h>
+#include <glog/logging.h>
 
 #include <algorithm>
 #include <cmath>
@@ -528,6 +529,9 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
     throw Error("no usable discs: all " + std::to_string(det.rejected.size()) +
                 " were rejected (see the reasons above)");
   }
+  // Ceres logs through glog: keep its errors (e.g. a rank-deficient
+  // covariance, reported by us as a warning) off stderr unless verbose
+  FLAGS_minloglevel = opt.verbose ? 0 : 3;
   auto in = std::make_shared<FitInternal>();
   State& st = in->st;
   Geometry& geo = in->geo;
