@@ -221,17 +221,22 @@ void write_images(Report& r) {
       r.warnings.push_back(c.id + ": " + e.what());
     }
     if (rows.empty()) continue;
-    // shared scales, so that the maps of one scene compare
+    // shared scales, so that the maps of one scene compare: the median over the
+    // methods of their 99.5th (tone-mapped) / 99.9th (linear) percentiles, so that
+    // one bad method saturates instead of darkening everyone else's map
     std::vector<std::vector<float>> etm(rows.size()), elin(rows.size());
-    double s_tm = 1e-3, hi = -30;
+    std::vector<double> p_tm, p_lin;
     for (size_t k = 0; k < rows.size(); ++k) {
       etm[k] = abs_error_tm(c.ctx->reference_tm, tonemap(rows[k]->out));
       elin[k] = abs_error_lin(c.ref, rows[k]->out);
-      s_tm = std::max(s_tm, percentile(etm[k], 0.995));
-      hi = std::max(hi, std::log10(std::max(1e-6, percentile(elin[k], 0.999))));
+      p_tm.push_back(percentile(etm[k], 0.995));
+      p_lin.push_back(std::log10(std::max(1e-6, percentile(elin[k], 0.999))));
     }
+    std::sort(p_tm.begin(), p_tm.end());
+    std::sort(p_lin.begin(), p_lin.end());
     Report::Scales sc;
-    sc.tm = s_tm;
+    sc.tm = std::max(1e-3, p_tm[p_tm.size() / 2]);
+    const double hi = p_lin[p_lin.size() / 2];
     sc.lin_hi = std::ceil(hi * 2) / 2;
     sc.lin_lo = sc.lin_hi - 4;
     r.scales[(int)ci] = sc;
