@@ -577,6 +577,10 @@ TEST(CameraFromFile, VRayAndOpenExrAttributesAndFlagsWin) {
   float k = 50.f / 24.f;
   exr.matrices["worldToNDC"] = {k, 0, 0, 0, 0, k * W / H, 0, 0, -0.5f, -0.5f, 0, -1, 0, 0, 1, 0};
   write(d + "/std.exr", exr);
+  Layout fov = plain;  // V-Ray without a focal length: field of view and film width
+  fov.floats = {{"cameraFov", (float)(2 * std::atan(24.0 / 100.0) * 180 / M_PI)}, {"cameraFNumber", 1.4f},
+                {"cameraTargetDistance", 1.f}, {"cameraAperture", 24.f}};
+  write(d + "/fov.exr", fov);
   const std::string flags = " --focal-length 50 --f-stop 1.4 --focus-distance 1 --sensor-width 24 --cpu";
   auto run = [&](const std::string& in, const std::string& extra) {
     auto res = bt::run_bokeh("render " + d + "/" + in + " -o " + d + "/o_" + in + extra + " --cpu");
@@ -586,18 +590,22 @@ TEST(CameraFromFile, VRayAndOpenExrAttributesAndFlagsWin) {
   run("plain.exr", flags);
   std::string log_v = run("vray.exr", "");
   std::string log_s = run("std.exr", "");
+  std::string log_f = run("fov.exr", "");
+  EXPECT_NE(log_f.find("= (f / W) x sensor width"), std::string::npos) << log_f;
   EXPECT_NE(log_v.find("focal length 50 mm from cameraFocalLength"), std::string::npos) << log_v;
   EXPECT_NE(log_v.find("f-stop 1.4 from cameraFNumber"), std::string::npos) << log_v;
   EXPECT_NE(log_s.find("focus distance 1 m from focus"), std::string::npos) << log_s;
   EXPECT_NE(log_s.find("from worldToNDC"), std::string::npos) << log_s;
   Exr ref = read_exr(d + "/o_plain.exr");
-  for (const char* f : {"o_vray.exr", "o_std.exr"}) {
+  for (const char* f : {"o_vray.exr", "o_std.exr", "o_fov.exr"}) {
     Exr o = read_exr(d + "/" + f);
     // worldToNDC is stored in float: the sensor width it gives is 24 mm to 1e-7
     EXPECT_LE(std::fabs(o["R"][W * 32 + 48] - ref["R"][W * 32 + 48]), 1e-4f * ref["R"][W * 32 + 48]) << f;
     double diff = 0;
     for (int i = 0; i < W * H; ++i) diff = std::max(diff, (double)std::fabs(o["R"][i] - ref["R"][i]));
-    EXPECT_LE(diff, 1e-4) << f;
+    // float attributes: a field of view in float degrees moves the focal length by ~1e-7
+    // relative, and the sprite edges with it (the 500x light spreads over ~30 px: ~16 each)
+    EXPECT_LE(diff, 1e-3) << f;
   }
   EXPECT_LT(ref["R"][W * 32 + 48], 100.f);  // really defocused
   // explicit flags win over the header

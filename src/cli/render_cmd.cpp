@@ -107,7 +107,7 @@ class FrameRenderer {
   }
 
   // Renders and writes one frame; returns a one-line description.
-  std::string render(const Job& job, Loaded&& L, bool quiet_camera);
+  std::string render(const Job& job, Loaded&& L);
 
   RenderStats last_stats;
   int last_w = 0, last_h = 0;
@@ -125,10 +125,6 @@ class FrameRenderer {
 Camera FrameRenderer::resolve_camera(const RenderPass& pass, std::string* log) const {
   static const std::map<std::string, std::string> none;
   const auto& attrs = from_file ? pass.attributes : none;
-  auto file_attr = [&](const char* key) -> std::string {
-    auto it = attrs.find(key);
-    return it == attrs.end() ? "" : it->second;
-  };
   FileCamera fc = camera_from_attributes(attrs);
   std::vector<std::string> used;
   Camera cam;
@@ -148,6 +144,16 @@ Camera FrameRenderer::resolve_camera(const RenderPass& pass, std::string* log) c
     std::string u = args.get("--units", fc.units.empty() ? "m" : fc.units);
     cam.unit_mm = unit_mm(u);
     cam.focal_mm = pick("--focal-length", fc.focal_mm, "focal length ");
+    // a field of view and a film width, but no focal length: f = (f / W) W
+    if (std::isnan(cam.focal_mm) && !std::isnan(fc.focal_over_width)) {
+      double w = args.has("--sensor-width") ? args.number("--sensor-width", NAN) : fc.sensor_width_mm;
+      if (!std::isnan(w)) {
+        cam.focal_mm = fc.focal_over_width * w;
+        for (auto& s : fc.used)
+          if (s.find("field of view") == 0 || s.find("focal length / film width") == 0) used.push_back(s);
+        used.push_back("focal length " + std::to_string(cam.focal_mm) + " mm = (f / W) x sensor width");
+      }
+    }
     cam.fstop = pick("--f-stop", fc.fstop, "f-stop");
     double focus = fc.focus;
     if (!std::isnan(focus) && !std::isnan(fc.focus_unit_mm)) focus = focus * fc.focus_unit_mm / cam.unit_mm;
@@ -178,7 +184,6 @@ Camera FrameRenderer::resolve_camera(const RenderPass& pass, std::string* log) c
       for (size_t i = 0; i < used.size(); ++i) s += (i ? ", " : " ") + used[i];
     }
     for (auto& n : fc.seen_not_used) s += "; seen, not used: " + n;
-    (void)file_attr;
     *log = s;
   }
   return cam;
@@ -192,7 +197,7 @@ std::vector<float> crop(const std::vector<float>& v, int w, int nc, int cx, int 
   return o;
 }
 
-std::string FrameRenderer::render(const Job& job, Loaded&& L, bool quiet_camera) {
+std::string FrameRenderer::render(const Job& job, Loaded&& L) {
   auto t0 = std::chrono::steady_clock::now();
   RenderPass& pass = L.pass;
   const std::string& in_path = job.in;
@@ -202,7 +207,7 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L, bool quiet_camera)
               ".., depth " + pass.depth_name + " from " + pass.depth_source);
   std::string camlog;
   Camera cam = resolve_camera(pass, &camlog);
-  if (camlog != last_camera_log && !quiet_camera) log_info(camlog);
+  if (camlog != last_camera_log) log_info(camlog);
   else log_verbose(camlog);
   last_camera_log = camlog;
 
@@ -508,7 +513,7 @@ int run_sequence(const Args& args, FrameRenderer& fr, const FramePattern& in_p, 
       todo.size(), [&](size_t i) { return fr.load(todo[i]); },
       [&](size_t i, Loaded&& L) {
         auto t0 = std::chrono::steady_clock::now();
-        std::string what = fr.render(todo[i], std::move(L), false);
+        std::string what = fr.render(todo[i], std::move(L));
         FrameResult& r = sum.frames[todo_at[i]];
         r.status = FrameStatus::Done;
         r.ms = ms_since(t0);
@@ -621,7 +626,7 @@ int cmd_render(int argc, char** argv) {
   job.out = out_path;
   job.preview = preview;
   job.depth_file = args.get("--depth-file");
-  std::string what = fr.render(job, fr.load(job), false);
+  std::string what = fr.render(job, fr.load(job));
   double total = ms_since(t0);
   log_info("bokeh render: " + what);
   if (args.has("--runstats")) {
