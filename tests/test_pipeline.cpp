@@ -313,6 +313,11 @@ TEST(Sequence, UsageErrors) {
   r = bt::run_bokeh("render " + d + "/in.####.exr -o " + d + "/o.####.exr --frames 1-4 --chunk-size 2 --chunk-index 2" + kArtist);
   EXPECT_EQ(r.status, 2) << r.output;
   EXPECT_NE(r.output.find("--chunk-index 2: must be in 0..1"), std::string::npos) << r.output;
+  // --quiet still names the frames that failed or were missing
+  r = bt::run_bokeh("render " + d + "/in.####.exr -o " + d + "/o.####.exr --frames 1-2 -q" + kArtist);
+  EXPECT_EQ(r.status, 1) << r.output;
+  EXPECT_NE(r.output.find("frame 2: MISSING: " + d + "/in.0002.exr: file not found"), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("frame 1: done"), std::string::npos) << r.output;
 }
 
 // ---- AOV layers ----

@@ -423,6 +423,12 @@ std::vector<int> discover_frames(const FramePattern& p) {
   return all;
 }
 
+// Failed and missing frames are errors: printed even with --quiet.
+void log_problem(const std::string& msg) {
+  if (log_level() >= 1) log_info(msg);
+  else std::fprintf(stderr, "%s\n", msg.c_str());
+}
+
 std::string hostname_str() {
   char h[256] = {0};
   if (gethostname(h, sizeof h - 1) != 0) return "unknown";
@@ -500,7 +506,7 @@ int run_sequence(const Args& args, FrameRenderer& fr, const FramePattern& in_p, 
       r.status = FrameStatus::Missing;
       std::string what = !file_exists(j.in) ? j.in : j.depth_file;
       r.message = what + ": file not found";
-      log_info("frame " + std::to_string(f) + ": MISSING: " + r.message);
+      log_problem("frame " + std::to_string(f) + ": MISSING: " + r.message);
     } else {
       todo.push_back(j);
       todo_at.push_back(sum.frames.size());
@@ -523,14 +529,16 @@ int run_sequence(const Args& args, FrameRenderer& fr, const FramePattern& in_p, 
         FrameResult& r = sum.frames[todo_at[i]];
         r.status = FrameStatus::Failed;
         r.message = err;
-        log_info("frame " + std::to_string(todo[i].frame) + ": FAILED: " + err);
+        log_problem("frame " + std::to_string(todo[i].frame) + ": FAILED: " + err);
       });
   std::string line = sum.line();
-  log_info("bokeh render: summary: " + line + " in " + std::to_string((int)ms_since(t_all)) + " ms, finished " +
-           utc_now());
+  std::string sline = "bokeh render: summary: " + line + " in " + std::to_string((int)ms_since(t_all)) +
+                      " ms, finished " + utc_now();
+  if (sum.ok()) log_info(sline);
+  else log_problem(sline);
   for (auto& r : sum.frames)
     if (r.status == FrameStatus::Failed || r.status == FrameStatus::Missing)
-      log_info("  " + std::string(status_name(r.status)) + " " + std::to_string(r.frame) + ": " + r.message);
+      log_problem("  " + std::string(status_name(r.status)) + " " + std::to_string(r.frame) + ": " + r.message);
   return sum.ok() ? 0 : 1;
 }
 
