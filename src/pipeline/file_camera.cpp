@@ -109,12 +109,10 @@ FileCamera camera_from_attributes(const std::map<std::string, std::string>& a) {
   // focal length (mm)
   take(c.focal_mm, "bokeh:focal_length_mm", "focal length", " mm");
   take(c.focal_mm, "cameraFocalLength", "focal length", " mm");          // V-Ray
-  take(c.focal_mm, "rs/camera/focalLength", "focal length", " mm");      // Redshift (newer)
-  take(c.focal_mm, "nominalFocalLength", "focal length", " mm");         // OpenEXR 3.2 camera attributes
+  take(c.focal_mm, "IFM_focalLength", "focal length", " mm");           // Iray for Maya
   // f-number
   take(c.fstop, "bokeh:f_stop", "f-stop", "");
   take(c.fstop, "cameraFNumber", "f-stop", "");                          // V-Ray
-  take(c.fstop, "rs/camera/fstop", "f-stop", "");                        // Redshift
   take(c.fstop, "FNumber", "f-stop", "");  // OpenEXR standard "aperture" (f-stops), as OIIO names it
   take(c.fstop, "aperture", "f-stop", "");
   // focus distance

@@ -1,6 +1,6 @@
 // The camera from an EXR header: our own bokeh:* attributes, the OpenEXR
 // standard ones (focus, aperture, worldToCamera, worldToNDC) and the names
-// V-Ray and Redshift write (docs/pipeline.md has the table).  Explicit flags
+// V-Ray, Redshift and Iray write (docs/pipeline.md has the table).  Explicit flags
 // win over all of them; `used` says which attribute gave each value.
 #pragma once
 #include <cmath>
