@@ -141,11 +141,15 @@ BK_FN float bk_profile_eval(BK_CONST const float* P, float rho) {
   }
 }
 
-/* Squeeze factor s(q) = 1 - k q^gamma (model.md section 4). */
+/* Squeeze factor s(q) = 1 - k q^gamma (model.md section 4).  Inside the frame
+ * q <= 1 and s >= 1 - k > 0; overscan pixels (q > 1) continue the curve but
+ * never below BK_MIN_SQUEEZE, so a sprite never flattens or turns inside out. */
+#define BK_MIN_SQUEEZE 0.05f
 BK_FN float bk_squeeze(BK_CONST const float* L, float q) {
   float k = L[BK_L_CATK];
   if (k <= 0.0f || q <= 0.0f) return 1.0f;
-  return 1.0f - k * bk_pow(q, L[BK_L_CATG]);
+  float s = 1.0f - k * bk_pow(q, L[BK_L_CATG]);
+  return s > BK_MIN_SQUEEZE ? s : BK_MIN_SQUEEZE;
 }
 
 /* Aperture-relative radius rho of a unit-aperture lens point (ux, uy),
