@@ -526,6 +526,57 @@ TEST(Overscan, EdgeMatchesLargerWindowAndBeatsCroppedInput) {
   EXPECT_EQ(err_osc, 0.0);  // --crop-to-display is the display region of the same render
 }
 
+// A part with a data window of its own (a cropped matte) passes through in its
+// part, window and bits; --crop-to-display cuts it to the display window.
+TEST(Windows, PartWithItsOwnDataWindowPassesThrough) {
+  std::string d = dir("ownwindow"), in = d + "/in.exr", out = d + "/out.exr";
+  const int W = 48, H = 32, MW = 20, MH = 12;
+  std::vector<float> r(W * H, 0.5f), g(W * H, 0.25f), b(W * H, 0.125f), a(W * H, 1.f), z(W * H, 4.f);
+  std::vector<float> m(MW * MH);
+  for (int i = 0; i < MW * MH; ++i) m[i] = frac(0.173f * i);
+  write_exr(in, [&] { Layout L; L.w = W; L.h = H; return L; }(), {{"rgba", {"R", "G", "B", "A", "Z"}, {r, g, b, a, z}, {}}});
+  // append a second part with a 20x12 window at (40, -4): partly outside the display window
+  {
+    auto inp = OIIO::ImageInput::open(in);
+    ASSERT_TRUE(inp);
+    OIIO::ImageSpec s0 = inp->spec();
+    std::vector<float> buf((size_t)W * H * 5);
+    ASSERT_TRUE(inp->read_image(0, 0, 0, 5, OIIO::TypeDesc::FLOAT, buf.data()));
+    inp.reset();
+    OIIO::ImageSpec s1(MW, MH, 1, OIIO::TypeDesc::FLOAT);
+    s1.x = 40; s1.y = -4;
+    s1.full_width = W; s1.full_height = H;
+    s1.channelnames = {"matte.V"};
+    s0.attribute("name", "rgba");
+    s1.attribute("name", "matte");
+    OIIO::ImageSpec specs[2] = {s0, s1};
+    auto o = OIIO::ImageOutput::create(in);
+    ASSERT_TRUE(o->open(in, 2, specs));
+    ASSERT_TRUE(o->write_image(OIIO::TypeDesc::FLOAT, buf.data()));
+    ASSERT_TRUE(o->open(in, s1, OIIO::ImageOutput::AppendSubimage));
+    ASSERT_TRUE(o->write_image(OIIO::TypeDesc::FLOAT, m.data()));
+    ASSERT_TRUE(o->close());
+  }
+  auto res = bt::run_bokeh("render " + in + " -o " + out + kArtist);
+  ASSERT_EQ(res.status, 0) << res.output;
+  Exr e = read_exr(out);
+  ASSERT_EQ(e.parts.size(), 2u);
+  EXPECT_EQ(e.parts[1].get_string_attribute("name"), "matte");
+  EXPECT_EQ(e.parts[1].x, 40);
+  EXPECT_EQ(e.parts[1].y, -4);
+  EXPECT_EQ(e.parts[1].width, MW);
+  EXPECT_TRUE(bit_identical(e["matte.V"], m));
+  res = bt::run_bokeh("render " + in + " -o " + out + kArtist + " --crop-to-display");
+  ASSERT_EQ(res.status, 0) << res.output;
+  Exr c = read_exr(out);
+  ASSERT_EQ(c.parts.size(), 2u);
+  EXPECT_EQ(c.parts[1].x, 40);
+  EXPECT_EQ(c.parts[1].y, 0);
+  EXPECT_EQ(c.parts[1].width, 8);
+  EXPECT_EQ(c.parts[1].height, 8);
+  EXPECT_EQ(c["matte.V"][0], m[4 * MW]);  // (40, 0) is row 4 of the matte
+}
+
 // ---- fidelity: half, compression, metadata ----
 
 TEST(Fidelity, HalfCompressionAndMetadataCarriedOver) {

@@ -336,6 +336,14 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
         chans.push_back(std::move(c));  // data: untouched, in its stored type
       }
     }
+    // parts with a data window of their own: data, passed through in their parts
+    if (!pass.other_window.empty() && !drop_data) {
+      if (args.has("--single-part") || pass.parts.size() < 2)
+        log_warn(in_path + ": " + std::to_string(pass.other_window.size()) +
+                 " channels of parts with another data window are left out (--single-part)");
+      else
+        for (auto& c : pass.other_window) chans.push_back(std::move(c));
+    }
   }
 
   // windows: the input's, or the part of the data window inside the display window
@@ -347,7 +355,24 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
     int y1 = std::min(pass.y0 + pass.height, pass.full_y + pass.full_height);
     if (x1 <= x0 || y1 <= y0) throw Error(in_path + ": --crop-to-display: the data window does not overlap the display window");
     int cx = x0 - pass.x0, cy = y0 - pass.y0;
-    for (auto& c : chans) c.data = crop(c.data, pass.width, 1, cx, cy, x1 - x0, y1 - y0);
+    std::vector<Channel> kept;
+    for (auto& c : chans) {
+      if (!c.has_window) {
+        c.data = crop(c.data, pass.width, 1, cx, cy, x1 - x0, y1 - y0);
+      } else {  // its own window, cut to the display window
+        int a0 = std::max(c.win_x, pass.full_x), b0 = std::max(c.win_y, pass.full_y);
+        int a1 = std::min(c.win_x + c.win_w, pass.full_x + pass.full_width);
+        int b1 = std::min(c.win_y + c.win_h, pass.full_y + pass.full_height);
+        if (a1 <= a0 || b1 <= b0) {
+          log_warn(in_path + ": " + c.name + ": its data window is outside the display window; left out");
+          continue;
+        }
+        c.data = crop(c.data, c.win_w, 1, a0 - c.win_x, b0 - c.win_y, a1 - a0, b1 - b0);
+        c.win_x = a0; c.win_y = b0; c.win_w = a1 - a0; c.win_h = b1 - b0;
+      }
+      kept.push_back(std::move(c));
+    }
+    chans = std::move(kept);
     if (!job.preview.empty()) preview_rgba = crop(out, pass.width, 4, cx, cy, x1 - x0, y1 - y0);
     ow = x1 - x0; oh = y1 - y0; ox = x0; oy = y0;
   }

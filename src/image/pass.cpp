@@ -47,6 +47,7 @@ RenderPass& RenderPass::operator=(RenderPass&& o) noexcept {
   depth_name = std::move(o.depth_name);
   depth_source = std::move(o.depth_source);
   extra = std::move(o.extra);
+  other_window = std::move(o.other_window);
   attributes = std::move(o.attributes);
   metadata = o.metadata;
   o.metadata = nullptr;
@@ -304,7 +305,17 @@ RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
       if (used) continue;
       const auto& sp = fi.parts[c.part];
       if (sp.width != rp.width || sp.height != rp.height || sp.x != rp.x0 || sp.y != rp.y0) {
-        log_warn(path + ": channel " + c.name + " has another data window; not passed through");
+        const auto& buf = part_data(c.part);
+        Channel ch;
+        ch.name = c.name;
+        ch.half = c.half;
+        ch.part = c.part;
+        ch.has_window = true;
+        ch.win_x = sp.x; ch.win_y = sp.y; ch.win_w = sp.width; ch.win_h = sp.height;
+        size_t n = (size_t)sp.width * sp.height;
+        ch.data.resize(n);
+        for (size_t i = 0; i < n; ++i) ch.data[i] = buf[i * sp.nchannels + c.index];
+        rp.other_window.push_back(std::move(ch));
         continue;
       }
       const auto& buf = part_data(c.part);
@@ -464,7 +475,7 @@ OIIO::ImageSpec part_spec(int width, int height, const std::vector<const Channel
 void write_exr_atomic(const std::string& path, int width, int height, const std::vector<Channel>& channels,
                       const WriteOptions& opt) {
   for (auto& c : channels)
-    if (c.data.size() != (size_t)width * height)
+    if (c.data.size() != (c.has_window ? (size_t)c.win_w * c.win_h : (size_t)width * height))
       throw Error(path + ": internal: channel " + c.name + " has the wrong size");
   // group the channels into parts (one part unless asked for several)
   std::vector<int> part_ids;
@@ -479,10 +490,20 @@ void write_exr_atomic(const std::string& path, int width, int height, const std:
     if (part_ids.size() > 1) g = std::find(part_ids.begin(), part_ids.end(), c.part) - part_ids.begin();
     groups[g].push_back(&c);
   }
+  // a part is either all in the common data window or all in one window of its own
+  for (auto& grp : groups)
+    for (auto* c : grp)
+      if (c->has_window != grp[0]->has_window ||
+          (c->has_window && (c->win_x != grp[0]->win_x || c->win_y != grp[0]->win_y || c->win_w != grp[0]->win_w ||
+                             c->win_h != grp[0]->win_h)))
+        throw Error(path + ": channel " + c->name + ": channels of one part must share a data window (write several parts)");
   std::vector<OIIO::ImageSpec> specs;
   std::vector<std::string> used_names;
   for (size_t g = 0; g < groups.size(); ++g) {
-    specs.push_back(part_spec(width, height, groups[g], opt, part_ids.size() > 1 ? part_ids[g] : -1));
+    const Channel* c0 = groups[g][0];
+    specs.push_back(part_spec(c0->has_window ? c0->win_w : width, c0->has_window ? c0->win_h : height, groups[g], opt,
+                              part_ids.size() > 1 ? part_ids[g] : -1));
+    if (c0->has_window) { specs.back().x = c0->win_x; specs.back().y = c0->win_y; }
     if (part_ids.size() > 1) {
       int id = part_ids[g];
       std::string nm;
@@ -505,10 +526,11 @@ void write_exr_atomic(const std::string& path, int width, int height, const std:
     if (g > 0) ok = out->open(tmp, specs[g], OIIO::ImageOutput::AppendSubimage);
     if (!ok) break;
     const int nch = (int)groups[g].size();
-    std::vector<float> buf((size_t)width * height * nch);
+    const size_t n = (size_t)specs[g].width * specs[g].height;
+    std::vector<float> buf(n * nch);
     for (int c = 0; c < nch; ++c) {
       const auto& d = groups[g][c]->data;
-      for (size_t i = 0; i < (size_t)width * height; ++i) buf[i * nch + c] = d[i];
+      for (size_t i = 0; i < n; ++i) buf[i * nch + c] = d[i];
     }
     ok = out->write_image(OIIO::TypeDesc::FLOAT, buf.data());
   }

@@ -18,6 +18,10 @@ struct Channel {
   std::vector<float> data;  // width * height
   bool half = false;        // stored as half in the file
   int part = 0;             // index into RenderPass::parts (the part it came from / goes to)
+  // a data window of its own (RenderPass::other_window): origin and size;
+  // has_window = false: the pass's (or the write's) data window
+  bool has_window = false;
+  int win_x = 0, win_y = 0, win_w = 0, win_h = 0;
 };
 
 // One part of the input file (multi-part EXR), for writing the output with the
@@ -48,6 +52,9 @@ struct RenderPass {
   bool depth_half = false;              // stored as half
   std::string depth_source;             // file the depth came from
   std::vector<Channel> extra;           // every other channel, for pass-through
+  // channels of parts whose data window differs from the colour's (each with
+  // has_window set): passed through as they are, never rendered
+  std::vector<Channel> other_window;
   // header attributes of the colour part, each as text (strings as they are,
   // numbers, vectors and matrices as OIIO prints them: "1, 0, 0, ..."), for
   // camera-from-file
