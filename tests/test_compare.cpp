@@ -2,12 +2,14 @@
 // the harness end to end on a tiny scene (docs/compare.md).
 #include <gtest/gtest.h>
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include <cmath>
 #include <cstdlib>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <thread>
 
 #include "compare/harness.h"
 #include "compare/metrics.h"
@@ -281,6 +283,35 @@ TEST(CompareProcess, ExitCodesSignalsAndTimeoutsAreTold) {
   auto missing = run_process({"/no/such/program"}, 10, log);
   EXPECT_EQ(missing.status, ProcessResult::Status::Failed);
   EXPECT_EQ(missing.exit_code, 127);
+}
+
+// Children run through the spawn helper report their own peak memory, not a
+// copy of a big parent's; replies reach the right thread.
+TEST(CompareProcess, SpawnHelperReportsTheChildsOwnMemoryAndAnswersEachThread) {
+  std::string exe = BOKEH_EXE, helper = exe.substr(0, exe.find_last_of('/') + 1) + "bokeh-spawn";
+  ASSERT_EQ(access(helper.c_str(), X_OK), 0) << helper;
+  std::vector<char> big((size_t)400 << 20);
+  for (size_t i = 0; i < big.size(); i += 4096) big[i] = (char)i;  // 400 MiB resident here
+  ASSERT_TRUE(start_spawn_server(helper));
+  std::string log = bt::temp_dir() + "/spawn.log";
+  auto small = run_process({"/bin/sh", "-c", "exit 0"}, 10, log);
+  EXPECT_EQ(small.status, ProcessResult::Status::Ok);
+  EXPECT_GT(small.maxrss_kib, 0);
+  EXPECT_LT(small.maxrss_kib, 20 * 1024) << "a shell that exits at once";
+  std::vector<ProcessResult> res(6);
+  std::vector<std::thread> th;
+  for (int k = 0; k < 6; ++k)
+    th.emplace_back([&, k] {
+      res[k] = run_process({"/bin/sh", "-c", "sleep 0.0" + std::to_string(k) + "; exit " + std::to_string(k)}, 10, log);
+    });
+  for (auto& t : th) t.join();
+  for (int k = 0; k < 6; ++k) {
+    EXPECT_EQ(res[k].exit_code, k);
+    EXPECT_EQ(res[k].status, k ? ProcessResult::Status::Failed : ProcessResult::Status::Ok);
+  }
+  auto slow = run_process({"/bin/sh", "-c", "sleep 30"}, 0.3, log);
+  EXPECT_EQ(slow.status, ProcessResult::Status::Timeout);
+  EXPECT_EQ(big[4096], (char)4096);
 }
 
 // ---- the harness end to end ----------------------------------------------------------------

@@ -216,6 +216,11 @@ int cmd_compare(int argc, char** argv) {
   o.python = args.get("--python", "/usr/bin/python3");
   o.plots = !args.has("--no-plots");
   o.strict = args.has("--strict");
+  // children are forked from a small helper started now, so that their peak
+  // memory does not include a copy of ours (compare/process.h)
+  const std::string helper = compare::spawn_helper_path();
+  if (helper.empty()) log_warn("no bokeh-spawn beside bokeh: peak memory of each method includes ~45 MiB of bokeh's own");
+  if (!compare::start_spawn_server(helper)) log_warn("cannot start the spawn helper; peak memory includes the harness's");
   return compare::run_compare(o);
 }
 

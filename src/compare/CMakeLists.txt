@@ -22,3 +22,10 @@ add_library(bokeh_compare STATIC
 target_include_directories(bokeh_compare SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(bokeh_compare PUBLIC bokeh_core PRIVATE opencv_core opencv_imgproc)
 add_library(bokeh::compare ALIAS bokeh_compare)
+
+# bokeh-spawn: starts the methods for bokeh compare (src/compare/process.h);
+# it sits beside bokeh, where the harness looks for it.
+add_executable(bokeh_spawn spawn_main.cpp process.cpp)
+target_include_directories(bokeh_spawn PRIVATE ${CMAKE_SOURCE_DIR}/src)
+set_target_properties(bokeh_spawn PROPERTIES OUTPUT_NAME bokeh-spawn RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR})
+add_dependencies(bokeh_compare bokeh_spawn)

@@ -25,6 +25,21 @@ std::string describe(const ProcessResult& r, double timeout_s);
 // timeout_s <= 0: no limit. On timeout the whole group is killed (SIGKILL).
 ProcessResult run_process(const std::vector<std::string>& argv, double timeout_s, const std::string& log_path);
 
+// Starts a helper process that does the fork and exec of every later
+// run_process (from any thread) and reports back. On Linux a child's
+// ru_maxrss includes the address space it had before exec, i.e. a copy of its
+// parent's: children forked straight from bokeh (about 45 MiB of private
+// pages from its libraries before it holds any image) would report at least
+// that. `helper` is the bokeh-spawn program (a few MiB); when it is missing,
+// the helper is a fork of this process, started now, before it grows.
+// Without a helper (or if it fails) run_process forks directly. Returns false
+// if no helper could be started.
+bool start_spawn_server(const std::string& helper = "");
+// The helper's loop on a SOCK_SEQPACKET socket (bokeh-spawn's main).
+[[noreturn]] void spawn_server_main(int sock);
+// bokeh-spawn beside the running executable ("" if there is none).
+std::string spawn_helper_path();
+
 // Splits a command line into words the way a POSIX shell would for plain
 // words, '...' and "..." quotes and backslashes (no expansions).
 std::vector<std::string> split_words(const std::string& s);
