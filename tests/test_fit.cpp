@@ -336,3 +336,37 @@ TEST(Fit, RejectionsAndFailures) {
   EXPECT_EQ(r3.status, 2);
   EXPECT_NE(r3.output.find("-o LENS.json"), std::string::npos) << r3.output;
 }
+
+// Near and far photos (labelled): two profiles, and the near discs are the
+// aperture's point mirror (5 blades: a mirrored pentagon is a different
+// outline, so one rotation fits both sides only if the mirror is right).
+TEST(Fit, NearAndFarGiveTwoProfiles) {
+  const char* lens = "{\"blades\": 5, \"rotation_deg\": 90, \"far\": \"flat\", \"near\": {\"profile\": \"rim\", "
+                     "\"strength\": 1.5, \"width\": 0.25}}";
+  // far at 12 m (R = +10.4 px), near at 1.091 m (R = -10.4 px)
+  const Traced& tf = trace_scene("nf_far", scene_json(lens, 3, 2, 12.0));
+  const Traced& tn = trace_scene("nf_near", scene_json(lens, 3, 2, 1.0909));
+  std::vector<fit::Photo> ph;
+  ph.push_back(fit::load_photo(degrade(tf.lum, "nf_far", 5), fit::TransferSpec{}, "", fit::Roi{}));
+  ph.push_back(fit::load_photo(degrade(tn.lum, "nf_near", 6), fit::TransferSpec{}, "", fit::Roi{}));
+  ph[1].sign = -1;
+  fit::Detection det = fit::detect_discs(ph, fit::DetectOptions{});
+  ASSERT_EQ(det.discs.size(), 12u);
+  fit::FitOptions opt;
+  opt.blade_candidates = {0, 5};
+  opt.table_knots = {4};
+  fit::FitResult r = fit::fit_lens(ph, det, opt);
+  const Lens& l = r.lens;
+  EXPECT_EQ(l.blades, 5);
+  // rotation modulo 72 degrees within 2 degrees of 90 (= 18)
+  double drot = std::fmod(std::fabs(l.rotation_deg - 90.0) + 720.0, 72.0);
+  EXPECT_LT(std::min(drot, 72 - drot), 2.0);
+  // the near (rim) profile is brighter at the rim than the far (flat) one:
+  // normalised at rho = 0.9 the rim is 1.6 and flat 1.0; 0.3 apart at least
+  auto pf = fit::normalised_profile(l.far, 20), pn = fit::normalised_profile(l.near, 20);
+  std::printf("[fit] near/far: blades %d rot %.2f, far %s (rho 0.9: %.3f), near %s (rho 0.9: %.3f), L2 far %.4f near %.4f\n",
+              l.blades, l.rotation_deg, family_name(l.far.family), pf[18], family_name(l.near.family), pn[18],
+              profile_l2(l.far, Profile::flat()), profile_l2(l.near, Profile::rim(1.5f, 0.25f)));
+  EXPECT_GT(pn[18] - pf[18], 0.3);
+  for (auto& d : r.discs) EXPECT_NEAR(std::fabs(d.radius), true_radius(), 0.5) << (d.sign < 0 ? "near" : "far");
+}
