@@ -125,7 +125,9 @@ void write_exr(const std::string& path, int w, int h, const std::vector<std::str
   ASSERT_TRUE(out);
   ASSERT_TRUE(out->open(path, nparts, specs.data())) << out->geterror();
   for (int p = 0; p < nparts; ++p) {
-    if (p > 0) ASSERT_TRUE(out->open(path, specs[p], OIIO::ImageOutput::AppendSubimage)) << out->geterror();
+    if (p > 0) {
+      ASSERT_TRUE(out->open(path, specs[p], OIIO::ImageOutput::AppendSubimage)) << out->geterror();
+    }
     std::vector<float> buf((size_t)w * h * chans[p].size());
     for (size_t i = 0; i < (size_t)w * h; ++i)
       for (size_t k = 0; k < chans[p].size(); ++k) buf[i * chans[p].size() + k] = data[chans[p][k]][i];
