@@ -44,20 +44,6 @@ double ms_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
 }
 
-// The renderer may move edge pixels to the depth of the side their colour
-// resembles (RenderOptions::snap_edges, where it exists): a colour-driven
-// choice of geometry, so each colour layer would get its own particles and the
-// layers would no longer add up to the beauty.  Set it where the field exists.
-template <class O>
-auto set_snap_edges(O& o, bool v, int) -> decltype(o.snap_edges = v, bool()) {
-  o.snap_edges = v;
-  return true;
-}
-template <class O>
-bool set_snap_edges(O&, bool, long) {
-  return false;
-}
-
 // One frame's files.
 struct Job {
   int frame = 0;
@@ -87,6 +73,8 @@ class FrameRenderer {
     opt.max_layers = args.integer("--layers", 16);
     if (opt.max_layers < 1 || opt.max_layers > 16) throw UsageError("--layers must be in 1..16");
     opt.exact = args.has("--exact");
+    opt.fill_hidden = !args.has("--no-fill");
+    opt.snap_edges = !args.has("--no-edge-snap");
     opt.span_radius = (float)args.number("--span-radius", 0.5);
     if (!(opt.span_radius >= 0.5f)) throw UsageError("--span-radius must be >= 0.5 px");
     if (args.has("--half") && args.has("--float")) throw UsageError("--half and --float exclude each other");
@@ -253,9 +241,13 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
     for (auto& Ly : layers) any_colour |= Ly.kind == LayerKind::Colour;
   }
   RenderOptions fopt = opt;
-  if (any_colour && !args.has("--aov-independent") && set_snap_edges(fopt, false, 0))
+  // edge snapping decides geometry from colour: each layer would get its own
+  // particles and the layers would no longer add up to the beauty
+  if (any_colour && !args.has("--aov-independent") && fopt.snap_edges) {
+    fopt.snap_edges = false;
     log_verbose(in_path + ": colour layers: depth-edge snapping off for the beauty and the layers, so that they add up "
                 "(--aov-independent keeps it for the beauty)");
+  }
   RenderStats st;
   std::vector<float> out = render_frame(fi, cam, lens, fopt, &st);
   if (st.invalid_color)
@@ -603,6 +595,8 @@ int cmd_render(int argc, char** argv) {
       {"--threads", "", "N", "CPU path threads (default: all cores)"},
       {"--layers", "", "N", "most depth layers (default 16; 1 = a plain sum, no occlusion)"},
       {"--exact", "", "", "evaluate every sprite pixel by pixel (O(R^2); the reference for the span path)"},
+      {"--no-fill", "", "", "do not fill the background hidden behind nearer layers"},
+      {"--no-edge-snap", "", "", "keep depth-edge pixels (antialiased depth, highlight rims) where the depth puts them"},
       {"--span-radius", "", "PX", "sprites of at least this radius take the span path (default 0.5: all but points)"},
       {"--half", "", "", "write the defocused colour as half float (default: as stored; data channels keep their type)"},
       {"--float", "", "", "write the defocused colour as float even where the input has half"},
@@ -666,6 +660,8 @@ int cmd_render(int argc, char** argv) {
     const RenderStats& st = fr.last_stats;
     std::printf("prepare %.1f ms, normalise %.1f ms, gather %.1f ms, render %.1f ms, total %.1f ms\n",
                 st.ms_prepare, st.ms_norm, st.ms_gather, st.ms_total, total);
+    std::printf("hidden-background particles %ld, depth-edge pixels split %ld, NaN/Inf colour %ld, clamped %ld\n",
+                st.hidden, st.snapped, st.invalid_color, st.clamped);
     std::printf("layers: %d, upper bounds (px):", st.layers);
     for (float u : st.layer_upper) std::printf(" %.2f", u);
     std::printf("\n");
