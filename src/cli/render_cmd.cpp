@@ -232,8 +232,7 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
   fi.offset_y = pass.y0 - pass.full_y;
   fi.full_width = pass.full_width;
   fi.full_height = pass.full_height;
-  // colour layers to defocus?  Then every render of this frame (beauty and
-  // layers) uses colour-independent geometry, unless --aov-independent
+  // colour layers to defocus?  Then the beauty guides every layer's render
   std::vector<AovLayer> layers;
   bool any_colour = false;
   if (ro.keep_extra) {
@@ -241,13 +240,10 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
     for (auto& Ly : layers) any_colour |= Ly.kind == LayerKind::Colour;
   }
   RenderOptions fopt = opt;
-  // edge snapping decides geometry from colour: each layer would get its own
-  // particles and the layers would no longer add up to the beauty
-  if (any_colour && !args.has("--aov-independent") && fopt.snap_edges) {
-    fopt.snap_edges = false;
-    log_verbose(in_path + ": colour layers: depth-edge snapping off for the beauty and the layers, so that they add up "
-                "(--aov-independent keeps it for the beauty)");
-  }
+  // the renderer's colour-dependent choices (depth-edge splits, fill caps) are
+  // made on the beauty and applied linearly to every colour layer (the
+  // beauty guides them), so the layers still add up to the beauty
+  const bool guided = !args.has("--aov-independent");
   RenderStats st;
   std::vector<float> out = render_frame(fi, cam, lens, fopt, &st);
   if (st.invalid_color)
@@ -305,6 +301,7 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
       }
       FrameInput li = fi;
       li.rgba = rgba.data();
+      if (guided) li.guide = pass.rgba.data();
       RenderStats lst;
       std::vector<float> lo = render_frame(li, cam, lens, fopt, &lst);
       if (lst.invalid_color)
@@ -586,7 +583,7 @@ int cmd_render(int argc, char** argv) {
       {"--colour-layers", "", "A,B", "layers to defocus like the beauty (overrides the name rule)"},
       {"--data-layers", "", "A,B", "layers to pass through untouched (overrides the name rule)"},
       {"--drop-data", "", "", "leave data layers (depth aside) out of the output"},
-      {"--aov-independent", "", "", "keep the renderer's colour-driven edge snapping for the beauty (layers then add up only approximately)"},
+      {"--aov-independent", "", "", "let each colour layer make its own depth-edge and fill choices (layers then add up only approximately)"},
       {"--crop-to-display", "", "", "write only the part of the data window inside the display window"},
       {"--single-part", "", "", "write one part even when the input has several"},
       {"--cpu", "", "", "use the plain C++ path"},

@@ -245,7 +245,7 @@ long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vecto
   return m;
 }
 
-void add_hidden_background(Particles& P, const float* rgba, const std::vector<float>& R,
+void add_hidden_background(Particles& P, const float* rgba, const float* guide, const std::vector<float>& R,
                            const std::vector<unsigned char>& valid, const LayerPlan& plan, int threads, bool fill,
                            const EdgeSplit& es, RenderStats& st) {
   const int w = P.w, h = P.h, cs = 4;
@@ -279,8 +279,13 @@ void add_hidden_background(Particles& P, const float* rgba, const std::vector<fl
         float* b = &base[((size_t)(y / cs) * cw + x / cs) * 6];
         // highlights are objects, not the surface that continues: cap what a
         // pixel lends to the fill (kFillCap times its alpha)
-        float cap = kFillCap * std::max(rgba[4 * i + 3], 0.f);
-        for (int k = 0; k < 3; ++k) b[k] += std::min(rgba[4 * i + k], cap);
+        // (the guide decides the cap; it scales this colour set linearly)
+        float cap = kFillCap * std::max(guide[4 * i + 3], 0.f);
+        for (int k = 0; k < 3; ++k) {
+          float gk = guide[4 * i + k];
+          float wk = gk > cap && gk > 0.f ? cap / gk : 1.f;
+          b[k] += wk * rgba[4 * i + k];
+        }
         b[3] += rgba[4 * i + 3];
         b[4] += R[i];
         b[5] += 1.f;
@@ -429,10 +434,32 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
     std::fill(valid.begin(), valid.end(), 1);
   }
   const float* rgba = fixed.empty() ? in.rgba : fixed.data();
+  const float* guide = in.guide ? in.guide : rgba;
   EdgeSplit es;
+  std::vector<float> gprim;  // the guide's own near parts, when it is another colour set
   if (snap_edges) {
-    st.snapped = snap_edge_depths(rgba, R, valid, P.w, P.h, threads, es);
-    rgba = es.prim.data();
+    st.snapped = snap_edge_depths(guide, R, valid, P.w, P.h, threads, es);
+    if (in.guide) {
+      // the same split, as per-channel fractions of the guide, applied to this colour set
+      gprim = es.prim;
+      for (size_t i = 0; i < n; ++i) {
+        if (!es.on[i]) {
+          for (int k = 0; k < 4; ++k) es.prim[4 * i + k] = rgba[4 * i + k];
+          continue;
+        }
+        float fa = guide[4 * i + 3] != 0.f ? gprim[4 * i + 3] / guide[4 * i + 3] : 0.5f;
+        for (int k = 0; k < 4; ++k) {
+          float g = guide[4 * i + k];
+          float f = g != 0.f ? gprim[4 * i + k] / g : fa;
+          es.prim[4 * i + k] = f * rgba[4 * i + k];
+          es.sec[4 * i + k] = rgba[4 * i + k] - es.prim[4 * i + k];
+        }
+      }
+      guide = gprim.data();
+      rgba = es.prim.data();
+    } else {
+      rgba = guide = es.prim.data();
+    }
   }
   // the layer plan sees the far parts of split pixels too
   std::vector<float> Rall(R);
@@ -476,7 +503,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   bool any_split = false;
   for (unsigned char v : es.on) any_split |= v != 0;
   if ((fill_hidden && P.nlayers > 1) || any_split)
-    add_hidden_background(P, rgba, R, valid, plan, threads, fill_hidden && P.nlayers > 1, es, st);
+    add_hidden_background(P, rgba, guide, R, valid, plan, threads, fill_hidden && P.nlayers > 1, es, st);
   P.rowmax.assign((size_t)P.ph * P.ngrids, 0);
   for (size_t p = 0; p < (size_t)np * P.ngrids; ++p) {
     if (P.nrm[p] == 0.f) continue;

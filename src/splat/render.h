@@ -62,6 +62,12 @@ struct RenderStats {
 struct FrameInput {
   const float* rgba = nullptr;
   const float* z = nullptr;
+  // Optional RGBA that drives the colour-dependent choices (which depth-edge
+  // pixels split and how, how much a pixel lends to the hidden-background
+  // fill); they are then applied linearly to `rgba`.  Render the colour passes
+  // of a frame with the beauty as their guide and they add up to the beauty
+  // after defocus exactly as before.  Null: `rgba` guides itself.
+  const float* guide = nullptr;
   int width = 0, height = 0;
   int offset_x = 0, offset_y = 0;
   int full_width = 0, full_height = 0;
