@@ -86,16 +86,7 @@ void fill_record(const Config& c, const double* p, float* P) {
 
 // the diaphragm and cat's eye fields of a lens block, laid out as Lens::block does
 void fill_aperture(int blades, double rot, double curv, double k, double g, float* L) {
-  L[BK_L_BLADES] = (float)blades;
-  L[BK_L_CURV] = (float)curv;
-  L[BK_L_COSPIN] = blades >= 3 ? (float)std::cos(M_PI / blades) : 1.f;
-  L[BK_L_CATK] = (float)k;
-  L[BK_L_CATG] = (float)g;
-  for (int i = 0; i < blades && i < BK_MAX_BLADES; ++i) {
-    double a = rot + (2 * i + 1) * M_PI / blades;
-    L[BK_L_NORMALS + 2 * i] = (float)std::cos(a);
-    L[BK_L_NORMALS + 2 * i + 1] = (float)std::sin(a);
-  }
+  write_aperture_fields(L, blades, rot, curv, k, g);
 }
 
 struct Geometry {

@@ -6,11 +6,10 @@
  * a normalisation factor nrm (1 / the sum of its pixel weights, so it carries
  * exactly its pixel's energy; 0 for an invalid particle) and a depth layer.
  *
- * The sum over particles is evaluated as a gather: an output pixel visits the
- * 8x8 particle blocks that can reach its 16x16 tile (per-block maximum radius
- * culls the rest), then each particle of those blocks whose footprint holds the
- * pixel.  The visiting order is fixed, so the result is deterministic and the
- * same on both paths; no atomics are needed.
+ * The sum over particles is evaluated per output stripe (bk_stripe below): a
+ * stripe is owned by one work-item, visits the particles that can reach it in
+ * a fixed order and adds their sprites into difference rows, so the result is
+ * deterministic and the same on both paths; no atomics are needed.
  *
  * Per layer l the pixel accumulates C_l (premultiplied rgb) and A_l (alpha
  * coverage).  Layers composite front to back (docs/renderer.md):
@@ -18,16 +17,14 @@
  *     out = sum_l T_l P_l,  T_{l+1} = T_l (1 - alpha_l),
  * The particle grid is the frame padded on every side by `pad` particles that
  * repeat the edge pixels (colour and depth), so sprites near the border see a
- * continued scene rather than a hole.  Background hidden in the input behind a
- * nearer layer is not filled here (docs/renderer.md, "Known limits").
+ * continued scene rather than a hole; a second grid holds the hidden-background
+ * particles and the far parts of split edge pixels (src/splat/render.cpp).
  */
 #ifndef BOKEH_SPLAT_H
 #define BOKEH_SPLAT_H
 
 #include "bokeh_math.h"
 
-#define BK_BLOCK 8
-#define BK_TILE 16
 #define BK_MAX_LAYERS 16
 /* Sprites below this radius are normalised by the exact sum of their pixel
  * weights; above it the analytic integral is within 5e-4 of that sum (lattice

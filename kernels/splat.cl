@@ -28,9 +28,3 @@ __kernel void bk_stripes(__constant const float* L, __global const float* col,
   bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nlayers, rmax, span_radius,
             y0, sh, D, out);
 }
-
-/* The memory-bound floor: read one float4 per pixel, write one. */
-__kernel void bk_copy(__global const float4* in, __global float4* out, int n) {
-  int i = get_global_id(0);
-  if (i < n) out[i] = in[i];
-}

@@ -45,7 +45,7 @@ int main(int argc, char** argv) {
         std::fprintf(stderr, "clcheck: %s: kernel build FAILED (%d)\n%s\n", name, e, log.c_str());
         ++failed;
       } else {
-        for (const char* k : {"bk_norm", "bk_stripes", "bk_copy"}) {
+        for (const char* k : {"bk_norm", "bk_stripes"}) {
           cl_kernel kk = clCreateKernel(prog, k, &e);
           if (e != CL_SUCCESS) { std::fprintf(stderr, "clcheck: %s: kernel %s missing\n", name, k); ++failed; }
           else clReleaseKernel(kk);

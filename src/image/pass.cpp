@@ -403,6 +403,19 @@ void commit(const std::string& tmp, const std::string& path) {
   }
 }
 
+// Closes a write into `tmp`: on failure removes it and throws with the
+// writer's message, else moves it onto `path`.
+void finish_write(std::unique_ptr<OIIO::ImageOutput>& out, bool ok, const std::string& tmp, const std::string& path) {
+  if (!ok) {
+    std::string e = out->geterror();
+    out.reset();
+    std::remove(tmp.c_str());
+    throw Error(path + ": write failed: " + e);
+  }
+  out.reset();
+  commit(tmp, path);
+}
+
 }  // namespace
 
 namespace {
@@ -535,14 +548,7 @@ void write_exr_atomic(const std::string& path, int width, int height, const std:
     ok = out->write_image(OIIO::TypeDesc::FLOAT, buf.data());
   }
   ok = ok && out->close();
-  if (!ok) {
-    std::string e = out->geterror();
-    out.reset();
-    std::remove(tmp.c_str());
-    throw Error(path + ": write failed: " + e);
-  }
-  out.reset();
-  commit(tmp, path);
+  finish_write(out, ok, tmp, path);
 }
 
 void write_preview(const std::string& path, int width, int height, const std::vector<float>& rgba, float exposure) {
@@ -562,14 +568,7 @@ void write_preview(const std::string& path, int width, int height, const std::ve
   if (!out) throw Error(path + ": cannot create a writer for this extension: " + OIIO::geterror());
   OIIO::ImageSpec spec(width, height, 3, OIIO::TypeDesc::UINT8);
   bool ok = out->open(tmp, spec) && out->write_image(OIIO::TypeDesc::UINT8, px.data()) && out->close();
-  if (!ok) {
-    std::string e = out->geterror();
-    out.reset();
-    std::remove(tmp.c_str());
-    throw Error(path + ": write failed: " + e);
-  }
-  out.reset();
-  commit(tmp, path);
+  finish_write(out, ok, tmp, path);
 }
 
 void remove_temporaries_on_signal() {

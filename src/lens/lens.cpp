@@ -176,23 +176,31 @@ void Lens::validate(const std::string& where) const {
   if (!(cat_gamma > 0.f && cat_gamma <= 16.f)) bad(where, "cats_eye.gamma", cat_gamma, "must be in (0, 16]");
 }
 
-std::vector<float> Lens::block(int width, int height) const {
-  std::vector<float> L(BK_L_SIZE, 0.f);
+void write_aperture_fields(float* L, int blades, double rotation_rad, double curvature, double cat_k,
+                           double cat_gamma) {
   L[BK_L_BLADES] = (float)blades;
-  L[BK_L_CURV] = curvature;
+  L[BK_L_CURV] = (float)curvature;
   L[BK_L_COSPIN] = blades >= 3 ? (float)std::cos(M_PI / blades) : 1.f;
-  L[BK_L_CATK] = cat_k;
-  L[BK_L_CATG] = cat_gamma;
-  L[BK_L_HALFDIAG] = (float)(0.5 * std::sqrt((double)width * width + (double)height * height));
-  L[BK_L_CX] = 0.5f * (float)width;
-  L[BK_L_CY] = 0.5f * (float)height;
-  double phi = rotation_deg * M_PI / 180.0;
+  L[BK_L_CATK] = (float)cat_k;
+  L[BK_L_CATG] = (float)cat_gamma;
   for (int k = 0; k < blades && k < BK_MAX_BLADES; ++k) {
     // edge k joins vertices k and k+1; its outward normal bisects them
-    double a = phi + (2 * k + 1) * M_PI / blades;
+    double a = rotation_rad + (2 * k + 1) * M_PI / blades;
     L[BK_L_NORMALS + 2 * k] = (float)std::cos(a);
     L[BK_L_NORMALS + 2 * k + 1] = (float)std::sin(a);
   }
+}
+
+void Lens::write_aperture(float* L) const {
+  write_aperture_fields(L, blades, rotation_deg * M_PI / 180.0, curvature, cat_k, cat_gamma);
+}
+
+std::vector<float> Lens::block(int width, int height) const {
+  std::vector<float> L(BK_L_SIZE, 0.f);
+  write_aperture(L.data());
+  L[BK_L_HALFDIAG] = (float)(0.5 * std::sqrt((double)width * width + (double)height * height));
+  L[BK_L_CX] = 0.5f * (float)width;
+  L[BK_L_CY] = 0.5f * (float)height;
   double theta = theta_integral();
   far.write_record(&L[BK_L_FAR], (float)(1.0 / (far.moment1() * theta)));
   near.write_record(&L[BK_L_NEAR], (float)(1.0 / (near.moment1() * theta)));
@@ -299,17 +307,9 @@ void Profile::write_rings(float* r, float tol, int max_rings) const {
 
 double Lens::theta_integral() const {
   if (blades < 3) return 2 * M_PI;
-  // Build a block without norms (theta does not depend on them).
+  // the aperture fields alone (theta does not depend on the profiles)
   std::vector<float> L(BK_L_SIZE, 0.f);
-  L[BK_L_BLADES] = (float)blades;
-  L[BK_L_CURV] = curvature;
-  L[BK_L_COSPIN] = (float)std::cos(M_PI / blades);
-  double phi = rotation_deg * M_PI / 180.0;
-  for (int k = 0; k < blades; ++k) {
-    double a = phi + (2 * k + 1) * M_PI / blades;
-    L[BK_L_NORMALS + 2 * k] = (float)std::cos(a);
-    L[BK_L_NORMALS + 2 * k + 1] = (float)std::sin(a);
-  }
+  write_aperture(L.data());
   const int n = 65536;
   double acc = 0;
   for (int i = 0; i < n; ++i) {

@@ -67,10 +67,18 @@ struct Lens {
   // The flat float block the shared maths reads, for an image of width x height
   // pixels whose optical centre is the image centre.
   std::vector<float> block(int width, int height) const;
+  // Writes the diaphragm and cat's eye fields of a lens block.
+  void write_aperture(float* L) const;
   // The outline as a convex polygon (x0, y0, x1, y1, ...) counter-clockwise in
   // camera coordinates; L is a block with the blade data filled in.
   std::vector<float> outline_polygon(const float* L) const;
 };
+
+// The diaphragm and cat's eye fields of a lens block (BK_L_BLADES .. the blade
+// normals), for callers that vary them without building a whole block (the
+// fitter); rotation in radians.
+void write_aperture_fields(float* L, int blades, double rotation_rad, double curvature, double cat_k,
+                           double cat_gamma);
 
 // Named presets: "ideal" (flat circle), "gaussian", "vintage" (ramp-down
 // centre-bright far, bright-rim near), "mirror" (donut), "soap-bubble"

@@ -21,8 +21,8 @@ double now_ms() {
 }
 
 struct Particles {
-  int w = 0, h = 0, pw = 0, ph = 0, pad = 0, nbx = 0, nby = 0, rmax = 0, nlayers = 1, ngrids = 1;
-  std::vector<float> L, col, geo, nrm, bmax;
+  int w = 0, h = 0, pw = 0, ph = 0, pad = 0, rmax = 0, nlayers = 1, ngrids = 1;
+  std::vector<float> L, col, geo, nrm;
   std::vector<int> lay, rowmax;
   float span_radius = 3.f;
 };
@@ -112,6 +112,20 @@ namespace {
 // the occluder, not a small object beside it): the layer's local mean colour,
 // alpha and radius, scaled by the own particle's alpha (what it hides).  Grid 1 of the particle arrays holds them.
 constexpr float kFillCap = 2.0f;
+
+// A particle's geometry at padded-grid position (gx, gy): signed radius, and
+// the squeeze and radial direction of its own film position (outside the
+// frame for the padding).  Without squeeze the direction is moot and fixed,
+// so runs of equal sprites share a normalisation.
+void set_geometry(const Particles& P, int gx, int gy, float R, float* geo) {
+  float ex, ey;
+  float sq = bk_film_squeeze(P.L.data(), gx - P.pad + 0.5f, gy - P.pad + 0.5f, &ex, &ey);
+  if (sq == 1.f) { ex = 1.f; ey = 0.f; }
+  geo[0] = R;
+  geo[1] = sq;
+  geo[2] = ex;
+  geo[3] = ey;
+}
 
 // Edge pixels split between two surfaces (snap_edge_depths).
 struct EdgeSplit {
@@ -364,13 +378,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       size_t s = (size_t)y * w + x, p = np + (size_t)gy * P.pw + gx;
       if (hl[s] < 0) continue;
       for (int k = 0; k < 4; ++k) P.col[4 * p + k] = hc[4 * s + k];
-      float ex, ey;
-      float sq = bk_film_squeeze(P.L.data(), gx - P.pad + 0.5f, gy - P.pad + 0.5f, &ex, &ey);
-      if (sq == 1.f) { ex = 1.f; ey = 0.f; }
-      P.geo[4 * p] = hr[s];
-      P.geo[4 * p + 1] = sq;
-      P.geo[4 * p + 2] = ex;
-      P.geo[4 * p + 3] = ey;
+      set_geometry(P, gx, gy, hr[s], &P.geo[4 * p]);
       P.nrm[p] = 1.f;
       P.lay[p] = hl[s];
     }
@@ -488,14 +496,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
       size_t s = (size_t)y * P.w + x, p = (size_t)gy * P.pw + gx;
       const float* c = rgba + 4 * s;
       for (int k = 0; k < 4; ++k) P.col[4 * p + k] = c[k];
-      float ex, ey;
-      // film position of the particle itself (outside the frame for the padding)
-      float sq = bk_film_squeeze(P.L.data(), gx - pad + 0.5f, gy - pad + 0.5f, &ex, &ey);
-      if (sq == 1.f) { ex = 1.f; ey = 0.f; }  // no squeeze: the direction is moot (and runs share a norm)
-      P.geo[4 * p] = R[s];
-      P.geo[4 * p + 1] = sq;
-      P.geo[4 * p + 2] = ex;
-      P.geo[4 * p + 3] = ey;
+      set_geometry(P, gx, gy, R[s], &P.geo[4 * p]);
       P.nrm[p] = valid[s] ? 1.f : 0.f;
       P.lay[p] = plan.layer_of(R[s]);
     }
