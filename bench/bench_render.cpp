@@ -71,13 +71,14 @@ Frame make_frame(int w, int h, double focus, double rmax, double scale, bool con
 
 struct Result {
   double median_ms = 0, min_ms = 0, max_ms = 0, peak_mb = 0;
+  double prep_ms = 0, norm_ms = 0, gather_ms = 0, lod_ms = 0;
   int layers = 0;
   char path[128] = {0};
   bool ok = false;
   char err[256] = {0};
 };
 
-Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, int reps) {
+Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, int reps, float detail) {
   Result r;
   Camera cam;
   cam.mode = Camera::Mode::Artist;
@@ -91,6 +92,7 @@ Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, in
   in.height = in.full_height = f.h;
   RenderOptions o;
   o.path = opencl ? RenderOptions::Path::OpenCL : RenderOptions::Path::Cpu;
+  o.detail = detail;
   try {
     std::vector<double> ms;
     RenderStats st;
@@ -105,6 +107,10 @@ Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, in
     r.min_ms = ms.front();
     r.max_ms = ms.back();
     r.layers = st.layers;
+    r.prep_ms = st.ms_prepare;
+    r.norm_ms = st.ms_norm;
+    r.gather_ms = st.ms_gather;
+    r.lod_ms = st.ms_lod;
     std::snprintf(r.path, sizeof r.path, "%s", st.path.c_str());
     r.ok = true;
   } catch (const std::exception& e) {
@@ -129,6 +135,7 @@ int main(int argc, char** argv) {
   int w = 1920, h = 1080, reps = 3;
   std::string radii = "8,16,32,64", paths = "opencl,cpu", csv = "bench_render.csv", lens_name = "vintage";
   std::string frame = "ramp";
+  float detail = 0.f;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -143,6 +150,7 @@ int main(int argc, char** argv) {
     else if (a == "--csv") csv = next();
     else if (a == "--lens") lens_name = next();
     else if (a == "--frame") frame = next();
+    else if (a == "--detail") detail = std::stof(next());
     else { std::fprintf(stderr, "usage: bench_render [--width W] [--height H] [--radii 8,16] [--paths opencl,cpu] [--reps N] [--csv F] [--lens PRESET] [--frame ramp|constant]\n"); return 2; }
   }
   Lens lens = preset(lens_name);
@@ -150,8 +158,8 @@ int main(int argc, char** argv) {
   gethostname(host, sizeof host - 1);
   std::printf("bench_render: %dx%d, %s frame, lens %s, %d reps (median), %ld cores, host %s\n", w, h, frame.c_str(),
               lens_name.c_str(), reps, sysconf(_SC_NPROCESSORS_ONLN), host);
-  std::printf("%-8s %6s %10s %10s %10s %9s %8s %6s  %s\n", "path", "R_max", "median_ms", "min_ms", "max_ms", "Mpix/s",
-              "peak_MB", "layers", "device");
+  std::printf("%-8s %6s %10s %10s %10s %9s %8s %6s %8s %8s %8s  %s\n", "path", "R_max", "median_ms", "min_ms", "max_ms",
+              "Mpix/s", "peak_MB", "layers", "prep_ms", "norm_ms", "splat_ms", "device");
   std::ofstream out(csv);
   out << "frame,lens,path,r_max,width,height,median_ms,min_ms,max_ms,mpix_per_s,peak_mb,layers,device\n";
   for (const std::string& p : split(paths))
@@ -163,7 +171,7 @@ int main(int argc, char** argv) {
       if (pid == 0) {
         close(fd[0]);
         Frame f = make_frame(w, h, 3.0, rmax, 1000.0, frame == "constant");
-        Result r = run_config(f, lens, rmax, p == "opencl", reps);
+        Result r = run_config(f, lens, rmax, p == "opencl", reps, detail);
         if (write(fd[1], &r, sizeof r) != (ssize_t)sizeof r) _exit(1);
         _exit(0);
       }
@@ -178,8 +186,8 @@ int main(int argc, char** argv) {
         continue;
       }
       double mpix = (double)w * h / 1e6 / (r.median_ms / 1000.0);
-      std::printf("%-8s %6.0f %10.1f %10.1f %10.1f %9.2f %8.0f %6d  %s\n", p.c_str(), rmax, r.median_ms, r.min_ms,
-                  r.max_ms, mpix, r.peak_mb, r.layers, r.path);
+      std::printf("%-8s %6.0f %10.1f %10.1f %10.1f %9.2f %8.0f %6d %8.1f %8.1f %8.1f  %s\n", p.c_str(), rmax, r.median_ms,
+                  r.min_ms, r.max_ms, mpix, r.peak_mb, r.layers, r.prep_ms, r.norm_ms, r.gather_ms, r.path);
       std::fflush(stdout);
       out << frame << "," << lens_name << "," << p << "," << rmax << "," << w << "," << h << "," << r.median_ms << "," << r.min_ms << "," << r.max_ms
           << "," << mpix << "," << r.peak_mb << "," << r.layers << ",\"" << r.path << "\"\n";

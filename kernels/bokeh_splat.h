@@ -131,14 +131,16 @@ BK_FN float bk_chain_x(const float* cx, const float* cy, const float* cs, int n,
 }
 
 /* Span path for one sprite.  Emits sprite rows dy in [dy0, dy1] (image rows
- * down) into D (D points at row dy0; rows `rstride` floats apart), the sprite
- * centre at output column cx, colour c (already scaled by the particle's
+ * down, relative to the sprite's row) into D (D points at row dy0; rows
+ * `rstride` floats apart), the sprite centre at output column cx and oy rows
+ * below its row (oy = 0 on the pixel grid; coarse levels place merged
+ * particles in between), colour c (already scaled by the particle's
  * normalisation).  write = 0 only sums.  Returns the sum of the emitted
  * weights before clipping to the frame (the sprite's total when all rows are
  * emitted). */
 BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, float ey,
-                           int dy0, int dy1, BK_GLOBAL float* D, int rstride, int width, int cx,
-                           const float* c, int write) {
+                           int dy0, int dy1, BK_GLOBAL float* D, int rstride, int width, float cx,
+                           float oy, const float* c, int write) {
   float aRc = bk_fabs(R);
   BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR) + BK_RING_CLASS_OF(aRc) * BK_R_SIZE;
   int K = (int)rg[BK_R_COUNT];
@@ -157,13 +159,13 @@ BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, 
       if (amp == 0.0f) continue;
       for (int dy = dy0; dy <= dy1; ++dy) {
         for (int sr = 0; sr < nsub; ++sr) {
-          float yc = -((float)dy - 0.5f + ((float)sr + 0.5f) * hsub); /* camera y */
+          float yc = -(((float)dy - oy) - 0.5f + ((float)sr + 0.5f) * hsub); /* camera y */
           float disc = q12 * q12 * yc * yc - q11 * (q22 * yc * yc - rr * rr);
           if (disc <= 0.0f) continue;
           float sq = bk_sqrt(disc);
           float xl = (-q12 * yc - sq) * iq11, xr = (-q12 * yc + sq) * iq11;
           total += (xr - xl) * amp;
-          if (write) bk_span_add(D + (dy - dy0) * rstride, width, (float)cx + xl, (float)cx + xr, c, amp);
+          if (write) bk_span_add(D + (dy - dy0) * rstride, width, cx + xl, cx + xr, c, amp);
         }
       }
     }
@@ -213,13 +215,13 @@ BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, 
     int ia = 0, ib = 0;
     for (int dy = dy0; dy <= dy1; ++dy) {
       for (int sr = 0; sr < nsub; ++sr) {
-        float y = ((float)dy - 0.5f + ((float)sr + 0.5f) * hsub) * inv;
+        float y = (((float)dy - oy) - 0.5f + ((float)sr + 0.5f) * hsub) * inv;
         if (y < ytop || y > ybot) continue;
         float xa = bk_chain_x(ax, ay, as, na, &ia, y) * rho;
         float xb = bk_chain_x(bx, by, bs, nb, &ib, y) * rho;
         float xl = xa < xb ? xa : xb, xr = xa < xb ? xb : xa;
         total += (xr - xl) * amp;
-        if (write) bk_span_add(D + (dy - dy0) * rstride, width, (float)cx + xl, (float)cx + xr, c, amp);
+        if (write) bk_span_add(D + (dy - dy0) * rstride, width, cx + xl, cx + xr, c, amp);
       }
     }
   }
@@ -232,7 +234,7 @@ BK_FN float bk_particle_norm2(BK_CONST const float* L, float R, float s, float e
   if (bk_fabs(R) >= span_radius) {
     int h = bk_footprint(R);
     float c[4] = {0.0f, 0.0f, 0.0f, 0.0f};
-    float sum = bk_span_sprite(L, R, s, ex, ey, -h, h, 0, 0, 0, 0, c, 0);
+    float sum = bk_span_sprite(L, R, s, ex, ey, -h, h, 0, 0, 0, 0.0f, 0.0f, c, 0);
     return sum > 1.0e-12f ? 1.0f / sum : -1.0f;
   }
   return bk_particle_norm(L, R, s, ex, ey);
@@ -258,19 +260,130 @@ BK_FN void bk_norm_run(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_G
   }
 }
 
+/* ---------------------------------------------------------------------------
+ * Coarse levels (docs/renderer.md, "Levels of detail").  A layer whose
+ * sprites are all large is drawn at 1/2^v resolution: its particles merge per
+ * 2^v x 2^v block into one particle at the block's energy centroid (a block
+ * whose radii spread by more than one coarse pixel keeps its particles), the
+ * sprites shrink by 2^v, and the layer's colour and coverage are read back at
+ * full resolution by bilinear interpolation before the front-to-back
+ * composite.  A coarse level's frame has a one-pixel margin: level pixel
+ * (X, Y) covers full-resolution pixels [(X - 1) 2^v, X 2^v) across.
+ *
+ * Layer table lmeta, BK_LM_SIZE ints per layer: its level v, then for v = 0
+ * its slot in the full-resolution scratch, for v > 0 the offset of its image
+ * (lw x lh pixels, 4 floats each) in the coarse buffer `lod` and the
+ * full-resolution slot of its highlights (-1: none), which keep their sharp
+ * outline (src/splat/render.cpp, build_levels).
+ * -------------------------------------------------------------------------*/
+#define BK_LM_LEVEL 0
+#define BK_LM_INDEX 1
+#define BK_LM_W 2
+#define BK_LM_H 3
+#define BK_LM_FULL 4
+#define BK_LM_SIZE 5
+
+/* Layer colour and coverage of a coarse layer at full-resolution pixel (x, y). */
+BK_FN void bk_lod_fetch(BK_GLOBAL const float* lod, BK_GLOBAL const int* m, int x, int y, float* o) {
+  int v = m[BK_LM_LEVEL], lw = m[BK_LM_W], lh = m[BK_LM_H];
+  float f = 1.0f / (float)(1 << v);
+  float u = ((float)x + 0.5f) * f + 0.5f, w = ((float)y + 0.5f) * f + 0.5f; /* level coords, margin 1 */
+  int x0 = (int)bk_floor(u), y0 = (int)bk_floor(w);
+  float tx = u - (float)x0, ty = w - (float)y0;
+  x0 = x0 < 0 ? 0 : (x0 > lw - 2 ? lw - 2 : x0);
+  y0 = y0 < 0 ? 0 : (y0 > lh - 2 ? lh - 2 : y0);
+  BK_GLOBAL const float* a = lod + m[BK_LM_INDEX] + 4 * (y0 * lw + x0);
+  BK_GLOBAL const float* b = a + 4 * lw;
+  for (int k = 0; k < 4; ++k) {
+    float top = a[k] + (a[4 + k] - a[k]) * tx;
+    float bot = b[k] + (b[4 + k] - b[k]) * tx;
+    o[k] = top + (bot - top) * ty;
+  }
+}
+
+/* One stripe of a coarse level: rows [y0, y0 + sh) of its width x height
+ * frame.  The level's particles are a list in row order: list row r (level
+ * frame row r + roff) holds particles [rowstart[r], rowstart[r + 1]) of
+ * nrows, each at column pos[2i] (fractional) and pos[2i + 1] rows below its
+ * row; rowmax[r] is the row's largest footprint, rmax the largest overall.
+ * Writes each of the nslots layers' colour and coverage (prefix sums, times
+ * `scale` = 4^-v, so per full-resolution pixel) to out + slot * width *
+ * height * 4.  D: nslots * sh * (width + 1) * 4 floats of scratch. */
+BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLOBAL const float* geo,
+                         BK_GLOBAL const float* pos, BK_GLOBAL const float* nrm, BK_GLOBAL const int* lay,
+                         BK_GLOBAL const int* rowstart, BK_GLOBAL const int* rowmax, int nrows, int roff,
+                         int width, int height, int nslots, int rmax, float scale, int y0, int sh,
+                         BK_GLOBAL float* D, BK_GLOBAL float* out) {
+  if (y0 + sh > height) sh = height - y0;
+  const int rstride = 4 * (width + 1);
+  const int lstride = sh * rstride;
+  for (int i = 0; i < nslots * lstride; ++i) D[i] = 0.0f;
+  int r0 = y0 - rmax - roff, r1 = y0 + sh - 1 + rmax - roff;
+  if (r0 < 0) r0 = 0;
+  if (r1 > nrows - 1) r1 = nrows - 1;
+  for (int r = r0; r <= r1; ++r) {
+    int reach = rowmax[r];
+    int lo = y0 - (r + roff), hi = y0 + sh - 1 - (r + roff);
+    if (lo > reach || hi < -reach) continue;
+    for (int p = rowstart[r]; p < rowstart[r + 1]; ++p) {
+      float n = nrm[p];
+      if (n <= 0.0f) continue;
+      float R = geo[4 * p];
+      int h = bk_footprint(R);
+      int dy0 = lo > -h ? lo : -h, dy1 = hi < h ? hi : h;
+      if (dy0 > dy1) continue;
+      float cx = pos[2 * p];
+      if (cx + (float)h < 0.0f || cx - (float)h > (float)(width - 1)) continue;
+      BK_GLOBAL float* Dl = D + lay[p] * lstride + (r + roff + dy0 - y0) * rstride;
+      float c[4] = {col[4 * p] * n, col[4 * p + 1] * n, col[4 * p + 2] * n, col[4 * p + 3] * n};
+      bk_span_sprite(L, R, geo[4 * p + 1], geo[4 * p + 2], geo[4 * p + 3], dy0, dy1, Dl, rstride, width, cx,
+                     pos[2 * p + 1], c, 1);
+    }
+  }
+  for (int l = 0; l < nslots; ++l)
+    for (int rr = 0; rr < sh; ++rr) {
+      BK_GLOBAL const float* d = D + l * lstride + rr * rstride;
+      BK_GLOBAL float* o = out + 4 * ((size_t)l * width * height + (size_t)(y0 + rr) * width);
+      float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, a3 = 0.0f;
+      for (int x = 0; x < width; ++x) {
+        a0 += d[4 * x]; a1 += d[4 * x + 1]; a2 += d[4 * x + 2]; a3 += d[4 * x + 3];
+        o[4 * x] = a0 * scale; o[4 * x + 1] = a1 * scale; o[4 * x + 2] = a2 * scale; o[4 * x + 3] = a3 * scale;
+      }
+    }
+}
+
+/* Normalisation of coarse-level particles [first, first + count) (their
+ * sprites sit off the pixel grid by pos). */
+BK_FN void bk_norm_list(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_GLOBAL const float* pos,
+                        BK_GLOBAL float* nrm, int first, int count) {
+  for (int i = first; i < first + count; ++i) {
+    if (nrm[i] == 0.0f) continue;
+    float R = geo[4 * i];
+    int h = bk_footprint(R);
+    float c[4] = {0.0f, 0.0f, 0.0f, 0.0f};
+    float sum = bk_span_sprite(L, R, geo[4 * i + 1], geo[4 * i + 2], geo[4 * i + 3], -h, h, 0, 0, 0,
+                               pos[2 * i], pos[2 * i + 1], c, 0);
+    nrm[i] = sum > 1.0e-12f ? 1.0f / sum : 0.0f;
+  }
+}
+
 /* One output stripe: rows [y0, y0 + sh) of the width x height frame.
  * Particles live on ngrids pw x ph grids (the frame padded by `pad`; grid 1
  * holds the hidden-background particles, docs/renderer.md); rowmax[grid * ph
  * + gy] is the largest footprint of a particle row, rmax the largest overall.
- * D is this stripe's scratch: nlayers * sh * (width + 1) * 4 floats. */
+ * lay[p] is the particle's slot among the nslots full-resolution layers; the
+ * nlayers layers composite in the order of lmeta, ncoarse of them drawn at
+ * coarse levels (read from lod).
+ * D is this stripe's scratch: nslots * sh * (width + 1) * 4 floats. */
 BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLOBAL const float* geo,
                      BK_GLOBAL const float* nrm, BK_GLOBAL const int* lay, BK_GLOBAL const int* rowmax,
-                     int pw, int ph, int pad, int ngrids, int width, int height, int nlayers, int rmax,
-                     float span_radius, int y0, int sh, BK_GLOBAL float* D, BK_GLOBAL float* out) {
+                     int pw, int ph, int pad, int ngrids, int width, int height, int nslots, int nlayers,
+                     int ncoarse, BK_GLOBAL const int* lmeta, BK_GLOBAL const float* lod, int rmax, float span_radius, int y0,
+                     int sh, BK_GLOBAL float* D, BK_GLOBAL float* out) {
   if (y0 + sh > height) sh = height - y0;
   const int rstride = 4 * (width + 1);
   const int lstride = sh * rstride;
-  for (int i = 0; i < nlayers * lstride; ++i) D[i] = 0.0f;
+  for (int i = 0; i < nslots * lstride; ++i) D[i] = 0.0f;
   /* particle rows that can reach the stripe */
   int g0 = y0 + pad - rmax, g1 = y0 + sh - 1 + pad + rmax;
   if (g0 < 0) g0 = 0;
@@ -307,7 +420,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       float s = geo[4 * p + 1], ex = geo[4 * p + 2], ey = geo[4 * p + 3];
       if (bk_fabs(R) >= span_radius) {
         for (int k = 0; k < 4; ++k) c[k] *= n;
-        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, cx, c, 1);
+        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, (float)cx, 0.0f, c, 1);
         continue;
       }
       int xa = cx - h < 0 ? 0 : cx - h, xb = cx + h > width - 1 ? width - 1 : cx + h;
@@ -327,18 +440,34 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   }
   /* prefix sums along each row, then the front-to-back composite */
   for (int r = 0; r < sh; ++r) {
-    float acc[4 * BK_MAX_LAYERS];
-    for (int i = 0; i < 4 * nlayers; ++i) acc[i] = 0.0f;
+    float acc[4 * BK_MAX_LAYERS], all[4 * BK_MAX_LAYERS];
+    for (int i = 0; i < 4 * nslots; ++i) acc[i] = 0.0f;
     for (int x = 0; x < width; ++x) {
-      for (int l = 0; l < nlayers; ++l) {
+      for (int l = 0; l < nslots; ++l) {
         BK_GLOBAL const float* d = D + l * lstride + r * rstride + 4 * x;
         acc[4 * l] += d[0];
         acc[4 * l + 1] += d[1];
         acc[4 * l + 2] += d[2];
         acc[4 * l + 3] += d[3];
       }
+      const float* a = acc;
+      if (ncoarse > 0) {
+        for (int l = 0; l < nlayers; ++l) {
+          BK_GLOBAL const int* m = lmeta + BK_LM_SIZE * l;
+          if (m[BK_LM_LEVEL] == 0) {
+            int q = m[BK_LM_INDEX];
+            for (int k = 0; k < 4; ++k) all[4 * l + k] = acc[4 * q + k];
+          } else {
+            bk_lod_fetch(lod, m, x, y0 + r, all + 4 * l);
+            int q = m[BK_LM_FULL];
+            if (q >= 0)
+              for (int k = 0; k < 4; ++k) all[4 * l + k] += acc[4 * q + k];
+          }
+        }
+        a = all;
+      }
       float o[4];
-      bk_composite(acc, nlayers, o);
+      bk_composite(a, nlayers, o);
       BK_GLOBAL float* op = out + 4 * ((y0 + r) * width + x);
       op[0] = o[0];
       op[1] = o[1];

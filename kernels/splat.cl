@@ -12,19 +12,46 @@ __kernel void bk_norm(__constant const float* L, __global const float* geo,
   bk_norm_run(L, geo, nrm, first, n - first < BK_NORM_RUN ? n - first : BK_NORM_RUN, span_radius);
 }
 
+/* Normalisation of coarse-level particles, BK_NORM_RUN per work-item. */
+__kernel void bk_norm_lod(__constant const float* L, __global const float* geo, __global const float* pos,
+                          __global float* nrm, int n) {
+  int first = get_global_id(0) * BK_NORM_RUN;
+  if (first >= n) return;
+  bk_norm_list(L, geo, pos, nrm, first, n - first < BK_NORM_RUN ? n - first : BK_NORM_RUN);
+}
+
+/* One work-item per stripe of a coarse level, stripes first_stripe + id;
+ * scratch holds nslots * sh * 4 * (width + 1) floats per work-item; the
+ * level's layer images start at out + obase. */
+__kernel void bk_stripes_lod(__constant const float* L, __global const float* col, __global const float* geo,
+                             __global const float* pos, __global const float* nrm, __global const int* lay,
+                             __global const int* rowstart, __global const int* rowmax, int nrows, int roff,
+                             int width, int height, int nslots, int rmax, float scale, int sh,
+                             int first_stripe, int nstripes, __global float* scratch, __global float* out,
+                             int obase) {
+  int id = get_global_id(0);
+  if (id >= nstripes) return;
+  int y0 = (first_stripe + id) * sh;
+  if (y0 >= height) return;
+  __global float* D = scratch + (size_t)id * nslots * sh * 4 * (width + 1);
+  bk_stripe_lod(L, col, geo, pos, nrm, lay, rowstart, rowmax, nrows, roff, width, height, nslots, rmax, scale,
+                y0, sh, D, out + obase);
+}
+
 /* One work-item per output stripe of `sh` rows, stripes first_stripe + id;
- * scratch holds nlayers * sh * (width + 1) * 4 floats per work-item. */
+ * scratch holds nslots * sh * (width + 1) * 4 floats per work-item. */
 __kernel void bk_stripes(__constant const float* L, __global const float* col,
                          __global const float* geo, __global const float* nrm,
                          __global const int* lay, __global const int* rowmax,
-                         int pw, int ph, int pad, int ngrids, int width, int height, int nlayers,
+                         int pw, int ph, int pad, int ngrids, int width, int height, int nslots,
+                         int nlayers, int ncoarse, __global const int* lmeta, __global const float* lod,
                          int rmax, float span_radius, int sh, int first_stripe, int nstripes,
                          __global float* scratch, __global float* out) {
   int id = get_global_id(0);
   if (id >= nstripes) return;
   int y0 = (first_stripe + id) * sh;
   if (y0 >= height) return;
-  __global float* D = scratch + (size_t)id * nlayers * sh * 4 * (width + 1);
-  bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nlayers, rmax, span_radius,
-            y0, sh, D, out);
+  __global float* D = scratch + (size_t)id * nslots * sh * 4 * (width + 1);
+  bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nslots, nlayers, ncoarse, lmeta, lod,
+            rmax, span_radius, y0, sh, D, out);
 }

@@ -1,6 +1,6 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
-set(TEST_SOURCES test_lens.cpp test_splat.cpp test_io.cpp test_pipeline.cpp)
+set(TEST_SOURCES test_lens.cpp test_splat.cpp test_fast.cpp test_io.cpp test_pipeline.cpp)
 if(TARGET bokeh_trace)
   list(APPEND TEST_SOURCES test_trace.cpp)
 endif()

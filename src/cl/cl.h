@@ -55,6 +55,14 @@ class ClBuffer {
   ClBuffer(const ClBuffer&) = delete;
   ClBuffer& operator=(const ClBuffer&) = delete;
   ClBuffer(ClBuffer&& o) noexcept : m_(o.m_) { o.m_ = nullptr; }
+  ClBuffer& operator=(ClBuffer&& o) noexcept {
+    if (this != &o) {
+      if (m_) clReleaseMemObject(m_);
+      m_ = o.m_;
+      o.m_ = nullptr;
+    }
+    return *this;
+  }
   ~ClBuffer() { if (m_) clReleaseMemObject(m_); }
   cl_mem get() const { return m_; }
   const cl_mem* ptr() const { return &m_; }

@@ -57,6 +57,9 @@ struct Loaded {
   std::vector<float> raw_depth;  // depth as stored, for pass-through
 };
 
+// Default of --detail (px): see docs/renderer.md, "Levels of detail".
+constexpr double kDefaultDetail = 12.0;
+
 // The settings of a run, parsed once; render() does one frame.
 class FrameRenderer {
  public:
@@ -77,6 +80,8 @@ class FrameRenderer {
     opt.snap_edges = !args.has("--no-edge-snap");
     opt.span_radius = (float)args.number("--span-radius", 0.5);
     if (!(opt.span_radius >= 0.5f)) throw UsageError("--span-radius must be >= 0.5 px");
+    opt.detail = (float)args.number("--detail", kDefaultDetail);
+    if (!(opt.detail == 0.f || opt.detail >= 2.f)) throw UsageError("--detail must be 0 (off) or >= 2 px");
     if (args.has("--half") && args.has("--float")) throw UsageError("--half and --float exclude each other");
     rules.colour = split_list(args.get("--colour-layers"));
     rules.data = split_list(args.get("--data-layers"));
@@ -594,6 +599,7 @@ int cmd_render(int argc, char** argv) {
       {"--exact", "", "", "evaluate every sprite pixel by pixel (O(R^2); the reference for the span path)"},
       {"--no-fill", "", "", "do not fill the background hidden behind nearer layers"},
       {"--no-edge-snap", "", "", "keep depth-edge pixels (antialiased depth, highlight rims) where the depth puts them"},
+      {"--detail", "", "PX", "draw a layer at 1/2, 1/4 ... resolution where its sprites keep a radius of at least PX (default 12; 0 = all at full resolution)"},
       {"--span-radius", "", "PX", "sprites of at least this radius take the span path (default 0.5: all but points)"},
       {"--half", "", "", "write the defocused colour as half float (default: as stored; data channels keep their type)"},
       {"--float", "", "", "write the defocused colour as float even where the input has half"},
@@ -655,13 +661,15 @@ int cmd_render(int argc, char** argv) {
   log_info("bokeh render: " + what);
   if (args.has("--runstats")) {
     const RenderStats& st = fr.last_stats;
-    std::printf("prepare %.1f ms, normalise %.1f ms, gather %.1f ms, render %.1f ms, total %.1f ms\n",
-                st.ms_prepare, st.ms_norm, st.ms_gather, st.ms_total, total);
+    std::printf("prepare %.1f ms, normalise %.1f ms, coarse levels %.1f ms, gather %.1f ms, render %.1f ms, total %.1f ms\n",
+                st.ms_prepare, st.ms_norm, st.ms_lod, st.ms_gather, st.ms_total, total);
     std::printf("hidden-background particles %ld, depth-edge pixels split %ld, NaN/Inf colour %ld, clamped %ld\n",
                 st.hidden, st.snapped, st.invalid_color, st.clamped);
     std::printf("layers: %d, upper bounds (px):", st.layers);
     for (float u : st.layer_upper) std::printf(" %.2f", u);
-    std::printf("\n");
+    std::printf("\nlevel per layer (v: drawn at 1/2^v):");
+    for (int v : st.layer_level) std::printf(" %d", v);
+    std::printf(", merged particles %ld\n", st.lod_particles);
   }
   return 0;
 }

@@ -20,11 +20,27 @@ double now_ms() {
   return duration<double, std::milli>(steady_clock::now().time_since_epoch()).count();
 }
 
+// A coarse level (bokeh_splat.h, "Coarse levels"): the merged particles of
+// the layers drawn at 1/2^v resolution, as a list in row order.
+struct Level {
+  int v = 0, lw = 0, lh = 0, roff = 0, rmax = 0, nslots = 0;
+  std::vector<int> layers;  // the global layers, slot order
+  std::vector<float> col, geo, pos, nrm;
+  std::vector<int> lay, rowstart, rowmax;
+  size_t obase = 0;  // offset of its first layer image in the coarse buffer (floats)
+  int nrows() const { return (int)rowstart.size() - 1; }
+};
+
 struct Particles {
   int w = 0, h = 0, pw = 0, ph = 0, pad = 0, rmax = 0, nlayers = 1, ngrids = 1;
   std::vector<float> L, col, geo, nrm;
-  std::vector<int> lay, rowmax;
+  std::vector<int> lay, rowmax;  // lay: global layer; after build_levels, the full-resolution slot
   float span_radius = 3.f;
+  int nslots = 1;                // layers drawn at full resolution
+  std::vector<int> lmeta;        // BK_LM_SIZE ints per layer
+  std::vector<Level> levels;
+  int ncoarse = 0;               // layers drawn at a coarse level
+  size_t lod_floats = 0;
 };
 
 int thread_count(int requested) {
@@ -320,13 +336,30 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       lw.push_back(pw2);
       lh.push_back(ph2);
     }
-    parallel_for(h, threads, [&](int y, int) {
-      for (int x = 0; x < w; ++x) {
-        size_t i = (size_t)y * w + x;
-        if (own[i] < 0 || own[i] >= l || hl[i] >= 0) continue;
-        // the finest level whose 3x3 neighbourhood around this pixel's cell holds particles
+    // The search depends on the pixel only through its cell, so it runs per
+    // 4x4 cell: the finest level whose 3x3 neighbourhood around the cell is
+    // at least a tenth this layer's (a surface continuing behind the
+    // occluder, not a small object beside it: a 1.5 px light in 12 x 12 px is
+    // 5%), searched no coarser than any pixel's reach could accept.
+    float lmax = 0.f;  // the layer's largest |R|, and the frame's
+    for (int i = 0; i < w * h; ++i)
+      if (own[i] == l) lmax = std::max(lmax, std::fabs(R[i]));
+    const double reach_max = std::max((double)lmax, st.max_radius) + 8.0;
+    std::vector<float> cell((size_t)cw * chh * 5, 0.f);  // rgba mean, R mean
+    std::vector<int> cell_lev((size_t)cw * chh, -1);
+    parallel_for(chh, threads, [&](int cy0, int) {
+      for (int cx0 = 0; cx0 < cw; ++cx0) {
+        bool want = false;
+        for (int y = cy0 * cs; y < std::min(h, cy0 * cs + cs) && !want; ++y)
+          for (int x = cx0 * cs; x < std::min(w, cx0 * cs + cs); ++x) {
+            size_t i = (size_t)y * w + x;
+            if (own[i] >= 0 && own[i] < l && hl[i] < 0) { want = true; break; }
+          }
+        if (!want) continue;
         for (size_t k = 0; k < lev.size(); ++k) {
-          int cx = (x / cs) >> k, cy = (y / cs) >> k;
+          double dist = (double)cs * (1 << k);
+          if (dist > reach_max) break;
+          int cx = cx0 >> k, cy = cy0 >> k;
           double a[6] = {0, 0, 0, 0, 0, 0};
           for (int dy = -1; dy <= 1; ++dy)
             for (int dx = -1; dx <= 1; ++dx) {
@@ -336,24 +369,33 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
               for (int j = 0; j < 6; ++j) a[j] += c[j];
             }
           if (a[5] <= 0) continue;
-          double dist = (double)cs * (1 << k);
-          double Rl = a[4] / a[5];
-          // only a layer that surrounds the occluder (a surface continuing behind
-          // it), not a small object beside it: at least a tenth of the
-          // neighbourhood must be this layer's (a 1.5 px light in 12 x 12 px is 5%)
           double area = 9.0 * cs * cs * (double)(1 << k) * (1 << k);
           if (a[5] < 0.1 * area) continue;
-          // too far to matter here: the background shows within the occluder's
-          // blur of its edge, and the background's own blur reaches as far under it
-          if (dist > std::max(std::fabs(Rl), (double)std::fabs(R[i])) + 8.0) break;
-          // what the pixel's own particle hides: as much as it covers (its alpha)
-          float cover = std::clamp(rgba[4 * i + 3], 0.f, 1.f);
-          if (cover <= 0.f) break;
-          for (int j = 0; j < 4; ++j) hc[4 * i + j] = (float)(a[j] / a[5]) * cover;
-          hr[i] = (float)Rl;
-          hl[i] = l;
+          size_t ci = (size_t)cy0 * cw + cx0;
+          for (int j = 0; j < 5; ++j) cell[ci * 5 + j] = (float)(a[j] / a[5]);
+          cell_lev[ci] = (int)k;
           break;
         }
+      }
+    });
+    parallel_for(h, threads, [&](int y, int) {
+      for (int x = 0; x < w; ++x) {
+        size_t i = (size_t)y * w + x;
+        if (own[i] < 0 || own[i] >= l || hl[i] >= 0) continue;
+        size_t ci = (size_t)(y / cs) * cw + x / cs;
+        int k = cell_lev[ci];
+        if (k < 0) continue;
+        const float* a = &cell[ci * 5];
+        // too far to matter here: the background shows within the occluder's
+        // blur of its edge, and the background's own blur reaches as far under it
+        double dist = (double)cs * (1 << k);
+        if (dist > std::max(std::fabs((double)a[4]), (double)std::fabs(R[i])) + 8.0) continue;
+        // what the pixel's own particle hides: as much as it covers (its alpha)
+        float cover = std::clamp(rgba[4 * i + 3], 0.f, 1.f);
+        if (cover <= 0.f) continue;
+        for (int j = 0; j < 4; ++j) hc[4 * i + j] = a[j] * cover;
+        hr[i] = a[4];
+        hl[i] = l;
       }
     });
   }
@@ -505,15 +547,224 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   for (unsigned char v : es.on) any_split |= v != 0;
   if ((fill_hidden && P.nlayers > 1) || any_split)
     add_hidden_background(P, rgba, guide, R, valid, plan, threads, fill_hidden && P.nlayers > 1, es, st);
+  return P;
+}
+
+// The largest footprint per particle row of the grids, and overall.
+void grid_reach(Particles& P) {
+  const size_t np = (size_t)P.pw * P.ph;
   P.rowmax.assign((size_t)P.ph * P.ngrids, 0);
-  for (size_t p = 0; p < (size_t)np * P.ngrids; ++p) {
+  P.rmax = 0;
+  for (size_t p = 0; p < np * P.ngrids; ++p) {
     if (P.nrm[p] == 0.f) continue;
     int y = (int)(p / P.pw);  // grid * ph + row
     int fp = bk_footprint(P.geo[4 * p]);
     P.rowmax[y] = std::max(P.rowmax[y], fp);
     P.rmax = std::max(P.rmax, fp);
   }
-  return P;
+}
+
+int floordiv(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
+
+// Levels of detail (docs/renderer.md): a layer whose smallest sprite radius
+// is at least 2^v * detail px is drawn at level v (1/2^v resolution), where
+// its sprites are still at least `detail` px across their radius.  Its
+// particles merge per 2^v x 2^v block (all grids) into one particle at the
+// block's energy centroid with the energy-weighted radius and the squeeze of
+// that film position; a block whose radii spread by more than 2^v px (one
+// coarse pixel: a depth edge inside the layer) keeps its particles, each
+// shrunk in place.  Particles that carry no energy are dropped.  A highlight
+// (a particle brighter than kHighlight times the mean of the rest of its
+// block, all layers) keeps full resolution and its sharp outline: it stays on
+// the full-resolution grid, in a full-resolution slot of its (coarse) layer.
+constexpr int kMaxLevel = 6;
+constexpr double kHighlight = 16.0;
+
+double particle_energy(const float* c) { return std::max(0.0, (double)c[0] + c[1] + c[2]); }
+
+void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
+  const size_t np = (size_t)P.pw * P.ph, nall = np * P.ngrids;
+  std::vector<float> minR(P.nlayers, INFINITY);
+  for (size_t p = 0; p < nall; ++p)
+    if (P.nrm[p] != 0.f) minR[P.lay[p]] = std::min(minR[P.lay[p]], std::fabs(P.geo[4 * p]));
+  std::vector<int> lev(P.nlayers, 0);
+  if (detail > 0.f)
+    for (int l = 0; l < P.nlayers; ++l) {
+      if (!std::isfinite(minR[l]) || minR[l] < 2.f * detail) continue;
+      int v = (int)std::floor(std::log2(minR[l] / detail));
+      while (v > 0 && (P.w >> v) < 4 && (P.h >> v) < 4) --v;
+      lev[l] = std::clamp(v, 0, kMaxLevel);
+    }
+  st.layer_level = lev;
+  // highlights of the coarse layers (they keep full resolution)
+  std::vector<unsigned char> keep(nall, 0);
+  std::vector<unsigned char> has_hi(P.nlayers, 0);
+  for (int v = 1; v <= kMaxLevel; ++v) {
+    if (std::find(lev.begin(), lev.end(), v) == lev.end()) continue;
+    const int B = 1 << v;
+    const int nbx = (P.pw + B - 1) / B, nby = (P.ph + B - 1) / B;
+    std::vector<double> E((size_t)nbx * nby, 0.0);  // block energy, all layers, on the padded grid
+    for (int g = 0; g < P.ngrids; ++g)
+      for (int gy = 0; gy < P.ph; ++gy)
+        for (int gx = 0; gx < P.pw; ++gx) {
+          size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
+          if (P.nrm[p] != 0.f) E[(size_t)(gy / B) * nbx + gx / B] += particle_energy(&P.col[4 * p]);
+        }
+    for (int g = 0; g < P.ngrids; ++g)
+      for (int gy = 0; gy < P.ph; ++gy)
+        for (int gx = 0; gx < P.pw; ++gx) {
+          size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
+          if (P.nrm[p] == 0.f || lev[P.lay[p]] != v) continue;
+          double e = particle_energy(&P.col[4 * p]);
+          double rest = (E[(size_t)(gy / B) * nbx + gx / B] - e) / (B * B - 1);
+          if (e > 0.0 && e > kHighlight * rest) {
+            keep[p] = 1;
+            has_hi[P.lay[p]] = 1;
+          }
+        }
+  }
+  P.lmeta.assign((size_t)BK_LM_SIZE * P.nlayers, 0);
+  std::vector<int> slot(P.nlayers, -1), fslot(P.nlayers, -1);
+  P.nslots = 0;
+  for (int l = 0; l < P.nlayers; ++l) {
+    P.lmeta[BK_LM_SIZE * l + BK_LM_FULL] = -1;
+    if (lev[l] == 0 || has_hi[l]) {
+      fslot[l] = P.nslots++;
+      P.lmeta[BK_LM_SIZE * l + (lev[l] == 0 ? BK_LM_INDEX : BK_LM_FULL)] = fslot[l];
+    }
+  }
+  P.levels.clear();
+  P.lod_floats = 0;
+  P.ncoarse = 0;
+  for (int v = 1; v <= kMaxLevel; ++v) {
+    Level Lv;
+    Lv.v = v;
+    for (int l = 0; l < P.nlayers; ++l)
+      if (lev[l] == v) {
+        slot[l] = (int)Lv.layers.size();
+        Lv.layers.push_back(l);
+      }
+    if (Lv.layers.empty()) continue;
+    const int B = 1 << v;
+    Lv.nslots = (int)Lv.layers.size();
+    P.ncoarse += Lv.nslots;
+    Lv.lw = (P.w + B - 1) / B + 2;
+    Lv.lh = (P.h + B - 1) / B + 2;
+    Lv.obase = P.lod_floats;
+    for (int k = 0; k < Lv.nslots; ++k) {
+      int* m = &P.lmeta[BK_LM_SIZE * Lv.layers[k]];
+      m[BK_LM_LEVEL] = v;
+      m[BK_LM_INDEX] = (int)(P.lod_floats + (size_t)k * Lv.lw * Lv.lh * 4);
+      m[BK_LM_W] = Lv.lw;
+      m[BK_LM_H] = Lv.lh;
+    }
+    P.lod_floats += (size_t)Lv.nslots * Lv.lw * Lv.lh * 4;
+    const int bx0 = floordiv(-P.pad, B), bx1 = floordiv(P.w + P.pad - 1, B);
+    const int by0 = floordiv(-P.pad, B), by1 = floordiv(P.h + P.pad - 1, B);
+    const int nbx = bx1 - bx0 + 1, nby = by1 - by0 + 1;
+    Lv.roff = by0 + 1;
+    struct Acc {
+      double c[4], e, ex, ey, eR;
+      float rmin, rmax;
+      int n;
+    };
+    struct Out {
+      std::vector<float> col, geo, pos;
+      std::vector<int> lay;
+    };
+    std::vector<Out> rows(nby);
+    parallel_for(nby, threads, [&](int r, int) {
+      const int by = by0 + r;
+      std::vector<Acc> acc((size_t)nbx * Lv.nslots);
+      for (auto& a : acc) a = Acc{{0, 0, 0, 0}, 0, 0, 0, 0, INFINITY, -INFINITY, 0};
+      auto members = [&](auto&& f) {
+        for (int g = 0; g < P.ngrids; ++g)
+          for (int y = std::max(by * B, -P.pad); y < std::min(by * B + B, P.h + P.pad); ++y)
+            for (int gx = 0; gx < P.pw; ++gx) {
+              size_t p = (size_t)g * np + (size_t)(y + P.pad) * P.pw + gx;
+              if (P.nrm[p] == 0.f || lev[P.lay[p]] != v || keep[p]) continue;
+              const float* c = &P.col[4 * p];
+              if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f) continue;
+              f(p, gx - P.pad, y);
+            }
+      };
+      members([&](size_t p, int x, int y) {
+        Acc& a = acc[(size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]]];
+        const float* c = &P.col[4 * p];
+        double e = particle_energy(c) + 1e-4 * std::max(0.f, c[3]) + 1e-30;
+        for (int k = 0; k < 4; ++k) a.c[k] += c[k];
+        a.e += e;
+        a.ex += e * (x + 0.5);
+        a.ey += e * (y + 0.5);
+        float R = P.geo[4 * p];
+        a.eR += e * R;
+        a.rmin = std::min(a.rmin, R);
+        a.rmax = std::max(a.rmax, R);
+        ++a.n;
+      });
+      Out& o = rows[r];
+      // level coordinates (margin 1, bk_lod_fetch): full-resolution position fx -> fx / B + 0.5
+      auto emit = [&](const float* c, const float* g4, double fx, double fy, int sl) {
+        for (int k = 0; k < 4; ++k) o.col.push_back(c[k]);
+        o.geo.push_back(g4[0] / B);
+        for (int k = 1; k < 4; ++k) o.geo.push_back(g4[k]);
+        o.pos.push_back((float)(fx / B + 0.5));
+        o.pos.push_back((float)(fy / B + 0.5 - (by + 1)));
+        o.lay.push_back(sl);
+      };
+      std::vector<unsigned char> split(acc.size(), 0);
+      for (size_t i = 0; i < acc.size(); ++i) {
+        const Acc& a = acc[i];
+        if (a.n == 0) continue;
+        if (a.n > 1 && a.rmax - a.rmin > (float)B) { split[i] = 1; continue; }
+        float c[4] = {(float)a.c[0], (float)a.c[1], (float)a.c[2], (float)a.c[3]};
+        double fx = a.ex / a.e, fy = a.ey / a.e;
+        float g4[4];
+        g4[0] = (float)(a.eR / a.e);
+        float sq = bk_film_squeeze(P.L.data(), (float)fx, (float)fy, &g4[2], &g4[3]);
+        if (sq == 1.f) { g4[2] = 1.f; g4[3] = 0.f; }
+        g4[1] = sq;
+        emit(c, g4, fx, fy, (int)(i % Lv.nslots));
+      }
+      members([&](size_t p, int x, int y) {
+        size_t i = (size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]];
+        if (split[i]) emit(&P.col[4 * p], &P.geo[4 * p], x + 0.5, y + 0.5, slot[P.lay[p]]);
+      });
+    });
+    Lv.rowstart.assign(nby + 1, 0);
+    for (int r = 0; r < nby; ++r) Lv.rowstart[r + 1] = Lv.rowstart[r] + (int)rows[r].lay.size();
+    const size_t n = Lv.rowstart[nby];
+    Lv.col.reserve(4 * n);
+    Lv.geo.reserve(4 * n);
+    Lv.pos.reserve(2 * n);
+    Lv.lay.reserve(n);
+    Lv.rowmax.assign(nby, 0);
+    for (int r = 0; r < nby; ++r) {
+      Out& o = rows[r];
+      Lv.col.insert(Lv.col.end(), o.col.begin(), o.col.end());
+      Lv.geo.insert(Lv.geo.end(), o.geo.begin(), o.geo.end());
+      Lv.pos.insert(Lv.pos.end(), o.pos.begin(), o.pos.end());
+      Lv.lay.insert(Lv.lay.end(), o.lay.begin(), o.lay.end());
+      for (size_t i = 0; i < o.lay.size(); ++i) Lv.rowmax[r] = std::max(Lv.rowmax[r], bk_footprint(o.geo[4 * i]));
+      Lv.rmax = std::max(Lv.rmax, Lv.rowmax[r]);
+      o = Out{};
+    }
+    Lv.nrm.assign(n, 1.f);
+    st.lod_particles += (long)n;
+    P.levels.push_back(std::move(Lv));
+  }
+  // the full-resolution grids keep the level-0 layers and the highlights, by slot
+  for (size_t p = 0; p < nall; ++p) {
+    int l = P.lay[p];
+    if (lev[l] != 0 && !keep[p]) {
+      P.nrm[p] = 0.f;
+      P.lay[p] = 0;
+    } else {
+      P.lay[p] = fslot[l];
+      st.lod_highlights += lev[l] != 0;
+    }
+  }
+  grid_reach(P);
 }
 
 constexpr int kStripe = 32;
@@ -526,19 +777,44 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
     for (int p = chunk * 4096; p < e; p += BK_NORM_RUN)
       bk_norm_run(P.L.data(), P.geo.data(), P.nrm.data(), p, std::min(BK_NORM_RUN, e - p), P.span_radius);
   });
+  for (Level& Lv : P.levels) {
+    const int m = (int)Lv.nrm.size();
+    parallel_for((m + 1023) / 1024, threads, [&](int chunk, int) {
+      int first = chunk * 1024;
+      bk_norm_list(P.L.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), first, std::min(1024, m - first));
+    });
+  }
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
+  std::vector<float> lod(std::max<size_t>(P.lod_floats, 1), 0.f);
+  int total = 0;
+  for (const Level& Lv : P.levels) total += (Lv.lh + kStripe - 1) / kStripe;
   const int nstripes = (P.h + kStripe - 1) / kStripe;
-  Progress prog("render (cpu)", nstripes);
+  total += nstripes;
+  Progress prog("render (cpu)", total);
   std::atomic<int> done{0};
-  const size_t scratch = (size_t)P.nlayers * kStripe * 4 * (P.w + 1);
   std::vector<std::vector<float>> bufs(threads);
+  for (const Level& Lv : P.levels) {
+    const size_t scratch = (size_t)Lv.nslots * kStripe * 4 * (Lv.lw + 1);
+    float scale = 1.f / (float)(1 << (2 * Lv.v));
+    parallel_for((Lv.lh + kStripe - 1) / kStripe, threads, [&](int si, int worker) {
+      auto& D = bufs[worker];
+      if (D.size() < scratch) D.resize(scratch);
+      bk_stripe_lod(P.L.data(), Lv.col.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), Lv.lay.data(),
+                    Lv.rowstart.data(), Lv.rowmax.data(), Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax,
+                    scale, si * kStripe, kStripe, D.data(), lod.data() + Lv.obase);
+      prog.update(++done);
+    });
+  }
+  double t2 = now_ms();
+  st.ms_lod = t2 - t1;
+  const size_t scratch = (size_t)P.nslots * kStripe * 4 * (P.w + 1);
   parallel_for(nstripes, threads, [&](int si, int worker) {
     auto& D = bufs[worker];
     if (D.size() < scratch) D.resize(scratch);
     bk_stripe(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.rowmax.data(), P.pw, P.ph,
-              P.pad, P.ngrids, P.w, P.h, P.nlayers, P.rmax, P.span_radius, si * kStripe, kStripe, D.data(),
-              out.data());
+              P.pad, P.ngrids, P.w, P.h, P.nslots, P.nlayers, P.ncoarse, P.lmeta.data(), lod.data(), P.rmax, P.span_radius,
+              si * kStripe, kStripe, D.data(), out.data());
     prog.update(++done);
   });
   prog.finish();
@@ -549,16 +825,48 @@ void set_arg(cl_kernel k, int i, size_t sz, const void* v) {
   cl_check(clSetKernelArg(k, i, sz, v), ("clSetKernelArg " + std::to_string(i)).c_str());
 }
 
+// Runs `kernel` over `nstripes` stripes in batches that balance the compute
+// units within 512 MB of scratch (`per` bytes a stripe); arguments
+// first_arg, first_arg + 1 are the batch's first stripe and count.
+void run_stripes(ClRuntime& rt, cl_kernel k, int nstripes, size_t per, int first_arg, ClBuffer& scratch_buf,
+                 int scratch_arg, Progress& prog, int& done) {
+  cl_uint cus = 1;
+  clGetDeviceInfo(rt.device(), CL_DEVICE_MAX_COMPUTE_UNITS, sizeof cus, &cus, nullptr);
+  int batch = std::min(nstripes, std::max(16, 4 * (int)cus));
+  batch = std::max(1, std::min<int>(batch, (int)((512u << 20) / std::max<size_t>(per, 1))));
+  scratch_buf = ClBuffer(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(per, 4) * batch));
+  set_arg(k, scratch_arg, sizeof(cl_mem), scratch_buf.ptr());
+  for (int first = 0; first < nstripes; first += batch) {
+    int cnt = std::min(batch, nstripes - first);
+    set_arg(k, first_arg, sizeof(int), &first);
+    set_arg(k, first_arg + 1, sizeof(int), &cnt);
+    size_t g = (size_t)cnt, l = 1;
+    BK_CL(clEnqueueNDRangeKernel(rt.queue(), k, 1, nullptr, &g, &l, 0, nullptr, nullptr));
+    BK_CL(clFinish(rt.queue()));
+    done += cnt;
+    prog.update(done);
+  }
+}
+
+void run_norm(ClRuntime& rt, cl_kernel k, size_t n) {
+  size_t lsz = std::min<size_t>(64, rt.max_work_group());
+  size_t runs = (n + BK_NORM_RUN - 1) / BK_NORM_RUN;
+  size_t gsz = (runs + lsz - 1) / lsz * lsz;
+  if (gsz == 0) return;
+  BK_CL(clEnqueueNDRangeKernel(rt.queue(), k, 1, nullptr, &gsz, &lsz, 0, nullptr, nullptr));
+}
+
 void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats& st) {
   const size_t n = (size_t)P.w * P.h, np = (size_t)P.pw * P.ph * P.ngrids;
   double t0 = now_ms();
-  ClBuffer bL(rt.buffer(CL_MEM_READ_ONLY, P.L.size() * 4, P.L.data()));
-  ClBuffer bcol(rt.buffer(CL_MEM_READ_ONLY, P.col.size() * 4, P.col.data()));
-  ClBuffer bgeo(rt.buffer(CL_MEM_READ_ONLY, P.geo.size() * 4, P.geo.data()));
+  auto ro = [&](const auto& v) {
+    return ClBuffer(rt.buffer(CL_MEM_READ_ONLY, std::max<size_t>(v.size(), 1) * 4, v.empty() ? nullptr : v.data()));
+  };
+  ClBuffer bL(ro(P.L)), bcol(ro(P.col)), bgeo(ro(P.geo)), blay(ro(P.lay)), browmax(ro(P.rowmax)),
+      blmeta(ro(P.lmeta));
   ClBuffer bnrm(rt.buffer(CL_MEM_READ_WRITE, P.nrm.size() * 4, P.nrm.data()));
-  ClBuffer blay(rt.buffer(CL_MEM_READ_ONLY, P.lay.size() * 4, P.lay.data()));
-  ClBuffer browmax(rt.buffer(CL_MEM_READ_ONLY, P.rowmax.size() * 4, P.rowmax.data()));
   ClBuffer bout(rt.buffer(CL_MEM_WRITE_ONLY, n * 16));
+  ClBuffer blod(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(P.lod_floats, 1) * 4));
   cl_kernel kn = rt.kernel("bk_norm");
   int ni = (int)np;
   set_arg(kn, 0, sizeof(cl_mem), bL.ptr());
@@ -566,47 +874,72 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(kn, 2, sizeof(cl_mem), bnrm.ptr());
   set_arg(kn, 3, sizeof(int), &ni);
   set_arg(kn, 4, sizeof(float), &P.span_radius);
-  size_t lsz = std::min<size_t>(64, rt.max_work_group());
-  size_t runs = (np + BK_NORM_RUN - 1) / BK_NORM_RUN;
-  size_t gsz = (runs + lsz - 1) / lsz * lsz;
-  BK_CL(clEnqueueNDRangeKernel(rt.queue(), kn, 1, nullptr, &gsz, &lsz, 0, nullptr, nullptr));
+  run_norm(rt, kn, np);
+  // the coarse levels' particles
+  struct LevelBufs { ClBuffer col, geo, pos, nrm, lay, rowstart, rowmax; };
+  std::vector<LevelBufs> lb;
+  cl_kernel knl = rt.kernel("bk_norm_lod");
+  for (Level& Lv : P.levels) {
+    lb.push_back({ro(Lv.col), ro(Lv.geo), ro(Lv.pos), ClBuffer(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(Lv.nrm.size(), 1) * 4, Lv.nrm.empty() ? nullptr : Lv.nrm.data())),
+                  ro(Lv.lay), ro(Lv.rowstart), ro(Lv.rowmax)});
+    LevelBufs& b = lb.back();
+    int m = (int)Lv.nrm.size();
+    set_arg(knl, 0, sizeof(cl_mem), bL.ptr());
+    set_arg(knl, 1, sizeof(cl_mem), b.geo.ptr());
+    set_arg(knl, 2, sizeof(cl_mem), b.pos.ptr());
+    set_arg(knl, 3, sizeof(cl_mem), b.nrm.ptr());
+    set_arg(knl, 4, sizeof(int), &m);
+    run_norm(rt, knl, (size_t)m);
+    BK_CL(clFinish(rt.queue()));  // the kernel's arguments change for the next level
+  }
   BK_CL(clFinish(rt.queue()));
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
-  // stripes in batches: each work-item owns one stripe and its scratch
+  int total = 0;
+  for (const Level& Lv : P.levels) total += (Lv.lh + kStripe - 1) / kStripe;
   const int nstripes = (P.h + kStripe - 1) / kStripe;
-  // stripes in flight: enough to balance the compute units, within 512 MB of scratch
-  cl_uint cus = 1;
-  clGetDeviceInfo(rt.device(), CL_DEVICE_MAX_COMPUTE_UNITS, sizeof cus, &cus, nullptr);
-  const size_t per = (size_t)P.nlayers * kStripe * 4 * (P.w + 1) * sizeof(float);
-  int batch = std::min(nstripes, std::max(16, 4 * (int)cus));
-  batch = std::max(1, std::min<int>(batch, (int)((512u << 20) / per)));
-  const size_t scratch = (size_t)P.nlayers * kStripe * 4 * (P.w + 1);
-  ClBuffer bscr(rt.buffer(CL_MEM_READ_WRITE, scratch * batch * 4));
+  total += nstripes;
+  Progress prog("render (opencl)", total);
+  int done = 0;
+  int sh = kStripe;
+  cl_kernel kl = rt.kernel("bk_stripes_lod");
+  for (size_t i = 0; i < P.levels.size(); ++i) {
+    const Level& Lv = P.levels[i];
+    LevelBufs& b = lb[i];
+    cl_mem bufs[8] = {bL.get(), b.col.get(), b.geo.get(), b.pos.get(), b.nrm.get(), b.lay.get(), b.rowstart.get(),
+                      b.rowmax.get()};
+    for (int a = 0; a < 8; ++a) set_arg(kl, a, sizeof(cl_mem), &bufs[a]);
+    int iv[6] = {Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax};
+    for (int a = 0; a < 6; ++a) set_arg(kl, 8 + a, sizeof(int), &iv[a]);
+    float scale = 1.f / (float)(1 << (2 * Lv.v));
+    set_arg(kl, 14, sizeof(float), &scale);
+    set_arg(kl, 15, sizeof(int), &sh);
+    set_arg(kl, 19, sizeof(cl_mem), blod.ptr());
+    int obase = (int)Lv.obase;
+    set_arg(kl, 20, sizeof(int), &obase);
+    ClBuffer scr;
+    run_stripes(rt, kl, (Lv.lh + kStripe - 1) / kStripe, (size_t)Lv.nslots * kStripe * 4 * (Lv.lw + 1) * 4, 16, scr,
+                18, prog, done);
+  }
+  double t2 = now_ms();
+  st.ms_lod = t2 - t1;
   cl_kernel ks = rt.kernel("bk_stripes");
-  int args_i[8] = {P.pw, P.ph, P.pad, P.ngrids, P.w, P.h, P.nlayers, P.rmax};
   set_arg(ks, 0, sizeof(cl_mem), bL.ptr());
   set_arg(ks, 1, sizeof(cl_mem), bcol.ptr());
   set_arg(ks, 2, sizeof(cl_mem), bgeo.ptr());
   set_arg(ks, 3, sizeof(cl_mem), bnrm.ptr());
   set_arg(ks, 4, sizeof(cl_mem), blay.ptr());
   set_arg(ks, 5, sizeof(cl_mem), browmax.ptr());
-  for (int i = 0; i < 8; ++i) set_arg(ks, 6 + i, sizeof(int), &args_i[i]);
-  set_arg(ks, 14, sizeof(float), &P.span_radius);
-  int sh = kStripe;
-  set_arg(ks, 15, sizeof(int), &sh);
-  set_arg(ks, 18, sizeof(cl_mem), bscr.ptr());
-  set_arg(ks, 19, sizeof(cl_mem), bout.ptr());
-  Progress prog("render (opencl)", nstripes);
-  for (int first = 0; first < nstripes; first += batch) {
-    int cnt = std::min(batch, nstripes - first);
-    set_arg(ks, 16, sizeof(int), &first);
-    set_arg(ks, 17, sizeof(int), &cnt);
-      size_t g = (size_t)cnt, l = 1;
-    BK_CL(clEnqueueNDRangeKernel(rt.queue(), ks, 1, nullptr, &g, &l, 0, nullptr, nullptr));
-    BK_CL(clFinish(rt.queue()));
-    prog.update(first + cnt);
-  }
+  int args_i[9] = {P.pw, P.ph, P.pad, P.ngrids, P.w, P.h, P.nslots, P.nlayers, P.ncoarse};
+  for (int i = 0; i < 9; ++i) set_arg(ks, 6 + i, sizeof(int), &args_i[i]);
+  set_arg(ks, 15, sizeof(cl_mem), blmeta.ptr());
+  set_arg(ks, 16, sizeof(cl_mem), blod.ptr());
+  set_arg(ks, 17, sizeof(int), &P.rmax);
+  set_arg(ks, 18, sizeof(float), &P.span_radius);
+  set_arg(ks, 19, sizeof(int), &sh);
+  set_arg(ks, 23, sizeof(cl_mem), bout.ptr());
+  ClBuffer scr;
+  run_stripes(rt, ks, nstripes, (size_t)P.nslots * kStripe * 4 * (P.w + 1) * 4, 20, scr, 22, prog, done);
   prog.finish();
   BK_CL(clEnqueueReadBuffer(rt.queue(), bout.get(), CL_TRUE, 0, n * 16, out.data(), 0, nullptr, nullptr));
   st.ms_gather = now_ms() - t1;
@@ -638,6 +971,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   Particles P = prepare(in, cam, lens, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
                         opt.snap_edges, st);
   P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
+  build_levels(P, opt.exact ? 0.f : opt.detail, thread_count(opt.threads), st);
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
   std::vector<float> out((size_t)in.width * in.height * 4, 0.f);

@@ -35,6 +35,11 @@ struct RenderOptions {
   // evaluated pixel by pixel (O(R^2)).
   float span_radius = 0.5f;
   bool exact = false;
+  // Levels of detail (docs/renderer.md): a layer whose sprites all have a
+  // radius of at least 2^v * detail px is drawn at 1/2^v resolution (merged
+  // particles, bilinear read-back), so its sprites keep at least `detail` px.
+  // 0 draws every layer at full resolution (as does `exact`).
+  float detail = 0.f;
   // Fill the background hidden behind nearer layers (docs/renderer.md).
   bool fill_hidden = true;
   // Give each pixel at a depth edge the depth of the side its colour belongs
@@ -51,8 +56,11 @@ struct RenderStats {
   long clamped = 0;             // radii clamped to the camera's max radius
   long hidden = 0;              // hidden-background particles added
   long snapped = 0;             // edge pixels moved to the depth of their colour's side
+  std::vector<int> layer_level; // per layer: 0 full resolution, v: drawn at 1/2^v
+  long lod_particles = 0;       // merged particles of the coarse levels
+  long lod_highlights = 0;      // highlights of coarse layers kept at full resolution
   double max_radius = 0;
-  double ms_prepare = 0, ms_norm = 0, ms_gather = 0, ms_total = 0;
+  double ms_prepare = 0, ms_norm = 0, ms_lod = 0, ms_gather = 0, ms_total = 0;
 };
 
 // Input of a render: linear premultiplied RGBA and planar depth z in scene

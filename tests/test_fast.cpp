@@ -1,0 +1,168 @@
+// The fast path: levels of detail (docs/renderer.md) against the
+// full-resolution span path and the exact per-pixel path, on the golden
+// point-light cases and a textured scene; both paths; run to run.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+
+#include "kernels/bokeh_splat.h"
+#include "test_util.h"
+
+using namespace bokeh;
+
+namespace {
+
+std::vector<float> render_opt(const bt::Frame& f, const Camera& cam, const Lens& lens, float detail, bool exact,
+                              bool opencl, RenderStats* st = nullptr) {
+  RenderOptions o;
+  o.detail = detail;
+  o.exact = exact;
+  o.path = opencl ? RenderOptions::Path::OpenCL : RenderOptions::Path::Cpu;
+  return render_frame(f.input(), cam, lens, o, st);
+}
+
+bt::Frame light(int w, int h, const Camera& cam, int lx, int ly, float R, float e) {
+  bt::Frame f(w, h, (float)cam.focus, 0, 0, 0, 0);
+  f.set(lx, ly, e, 0.5f * e, 0.25f * e, (float)bt::depth_for_radius(cam, R, w));
+  return f;
+}
+
+bt::Frame textured(int w, int h, const Camera& cam) {
+  bt::Frame f(w, h, 1.0f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      bool ch = ((x / 8) + (y / 8)) % 2;
+      // a ground plane from near focus to far behind it, a near block in front
+      float z = (float)(1.0 / (0.5 - 0.45 * y / h));
+      float r = ch ? 0.8f : 0.1f, g = ch ? 0.5f : 0.2f, b = (float)x / w;
+      if (x > w / 5 && x < w / 3 && y > h / 3 && y < 2 * h / 3) { z = 0.9f; r = 0.9f; g = 0.1f; b = 0.1f; }
+      f.set(x, y, r, g, b, z);
+    }
+  for (int k = 0; k < 8; ++k) f.set(20 + 27 * k, 15 + 14 * k, 60.0f, 45.0f, 25.0f, (float)(1.0 / (0.5 - 0.05 * k)));
+  return f;
+}
+
+double channel_sum(const std::vector<float>& img, int c) {
+  double s = 0;
+  for (size_t i = c; i < img.size(); i += 4) s += img[i];
+  return s;
+}
+
+}  // namespace
+
+// An isolated point light in a layer drawn at a coarse level is a highlight:
+// it keeps full resolution and its sharp outline, so it renders as on the
+// full-resolution path (to float rounding).
+TEST(LevelsOfDetail, IsolatedLightKeepsFullResolution) {
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 80;
+  Lens l = preset("vintage");
+  for (float R : {40.f, -30.f}) {
+    bt::Frame f = light(200, 160, cam, 100, 70, R, 100.f);
+    RenderStats st;
+    auto fast = render_opt(f, cam, l, 8.f, false, false, &st);
+    auto full = render_opt(f, cam, l, 0.f, false, false);
+    int v = *std::max_element(st.layer_level.begin(), st.layer_level.end());
+    EXPECT_GE(v, 1) << "R " << R << ": the light's layer should be coarse";
+    EXPECT_EQ(st.lod_highlights, 1) << "R " << R;
+    double l1 = 0;
+    for (size_t i = 0; i < fast.size(); ++i) l1 += std::fabs(fast[i] - full[i]);
+    EXPECT_LT(l1 / 100.0, 1e-5) << "R " << R;
+  }
+}
+
+// A bright patch (8 x 8 px, no highlight inside it) drawn at a coarse level
+// keeps its energy (1e-3) and centroid (0.05 px), and differs from the
+// full-resolution render by the coarse level's softer outline: relative L1
+// within 0.35 * 2^v / R (measured 0.014, 0.021, 0.015, 0.019 for R = 24, 40, 60, -30).
+TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 80;
+  Lens l = preset("vintage");
+  struct C { float R; int x, y; };
+  for (C c : {C{24.f, 70, 60}, C{40.f, 100, 70}, C{60.f, 90, 80}, C{-30.f, 120, 60}}) {
+    bt::Frame f(220, 180, (float)cam.focus, 0, 0, 0, 0);
+    float z = (float)bt::depth_for_radius(cam, c.R, f.w);
+    for (int j = 0; j < 8; ++j)
+      for (int i = 0; i < 8; ++i) f.set(c.x + i, c.y + j, 2.f, 1.f, 0.5f, z);
+    const double E = 64 * 2.0;
+    RenderStats st;
+    auto fast = render_opt(f, cam, l, 8.f, false, false, &st);
+    auto full = render_opt(f, cam, l, 0.f, false, false);
+    ASSERT_GT(st.lod_particles, 0) << "R " << c.R << ": no coarse level used";
+    int v = *std::max_element(st.layer_level.begin(), st.layer_level.end());
+    double e = channel_sum(fast, 0);
+    EXPECT_NEAR(e, E, 1e-3 * E) << "R " << c.R;
+    double mx[2] = {0, 0}, my[2] = {0, 0}, l1 = 0;
+    for (int y = 0; y < f.h; ++y)
+      for (int x = 0; x < f.w; ++x) {
+        size_t i = 4 * ((size_t)y * f.w + x);
+        mx[0] += fast[i] * (x + 0.5); my[0] += fast[i] * (y + 0.5);
+        mx[1] += full[i] * (x + 0.5); my[1] += full[i] * (y + 0.5);
+        l1 += std::fabs(fast[i] - full[i]);
+      }
+    double ef = channel_sum(full, 0);
+    double cx = mx[0] / e - mx[1] / ef, cy = my[0] / e - my[1] / ef;
+    EXPECT_LT(std::hypot(cx, cy), 0.05) << "R " << c.R << " centroid shift";
+    double rel = l1 / E, lim = 0.35 * (1 << v) / std::fabs(c.R);
+    std::printf("R %5.1f level %d: relative L1 vs full resolution %.4f (limit %.4f)\n", c.R, v, rel, lim);
+    EXPECT_LT(rel, lim) << "R " << c.R;
+  }
+}
+
+// A textured scene (a receding plane from in focus to R = 40, a near block,
+// HDR lights): the fast path against the exact per-pixel path, against the
+// full-resolution span path, and the span path against the exact one.
+TEST(LevelsOfDetail, TexturedSceneCloseToExactPath) {
+  Camera cam = bt::artist_camera(2.0, 100.0);
+  cam.max_radius = 60;
+  Lens l = preset("vintage");
+  bt::Frame f = textured(192, 144, cam);
+  RenderStats st;
+  auto fast = render_opt(f, cam, l, 8.f, false, false, &st);
+  auto full = render_opt(f, cam, l, 0.f, false, false);
+  auto exact = render_opt(f, cam, l, 0.f, true, false);
+  ASSERT_GT(st.lod_particles, 0);
+  auto rms = [&](const std::vector<float>& a, const std::vector<float>& b) {
+    double s = 0, m = 0;
+    for (size_t i = 0; i < a.size(); ++i) {
+      if (i % 4 == 3) continue;
+      s += (a[i] - b[i]) * (a[i] - b[i]);
+      m += b[i];
+    }
+    return std::sqrt(s / (a.size() * 0.75)) / (m / (a.size() * 0.75));
+  };
+  double fe = rms(fast, exact), se = rms(full, exact), ff = rms(fast, full);
+  std::printf("relative RMS: fast vs exact %.4f, span vs exact %.4f, fast vs span %.4f\n", fe, se, ff);
+  EXPECT_LT(ff, 0.03);
+  EXPECT_LT(fe, se + 0.03);
+}
+
+// Both paths draw the coarse levels with the same shared code: the same
+// image within the CPU/OpenCL tolerance of test_splat (1e-5 |a| + 2e-6 peak),
+// and each is the same run to run.
+TEST(LevelsOfDetail, CpuAndOpenCLAgreeAndRepeat) {
+  Camera cam = bt::artist_camera(2.0, 100.0);
+  cam.max_radius = 60;
+  Lens l = preset("vintage");
+  bt::Frame f = textured(192, 144, cam);
+  RenderStats st;
+  auto a = render_opt(f, cam, l, 8.f, false, false, &st);
+  auto b = render_opt(f, cam, l, 8.f, false, true);
+  ASSERT_GT(st.lod_particles, 0);
+  double peak = 0;
+  for (float v : a) peak = std::max(peak, (double)std::fabs(v));
+  size_t bad = 0;
+  double worst = 0;
+  for (size_t k = 0; k < a.size(); ++k) {
+    double d = std::fabs(a[k] - b[k]);
+    worst = std::max(worst, d / peak);
+    if (d > 1e-5 * std::fabs(a[k]) + 2e-6 * peak) ++bad;
+  }
+  EXPECT_EQ(bad, 0u) << "worst difference / peak " << worst;
+  auto a2 = render_opt(f, cam, l, 8.f, false, false);
+  auto b2 = render_opt(f, cam, l, 8.f, false, true);
+  EXPECT_EQ(0, std::memcmp(a.data(), a2.data(), a.size() * sizeof(float))) << "cpu";
+  EXPECT_EQ(0, std::memcmp(b.data(), b2.data(), b.size() * sizeof(float))) << "opencl";
+}
