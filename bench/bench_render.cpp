@@ -3,8 +3,15 @@
 // CSV.  Each configuration runs in a child process so its peak RSS is its own.
 //
 //   bench_render [--width 1920] [--height 1080] [--radii 8,16,32,64]
-//                [--paths opencl,cpu] [--reps 3] [--csv bench_render.csv]
-//                [--lens vintage] [--frame ramp|constant]
+//                [--paths opencl,cpu] [--modes fast,span,exact] [--detail 12]
+//                [--reps 3] [--csv bench_render.csv] [--lens vintage]
+//                [--frame ramp|constant] [--layers 16]
+//
+// Modes: fast = levels of detail (--detail PX, the CLI default), span = every
+// sprite at full resolution on the span path (--detail 0), exact = every
+// sprite pixel by pixel (--exact).  Each path also runs the memory floor: a
+// kernel (or loop) that reads the input once and writes the output once; the
+// table gives each render's time as a multiple of it.
 //
 // The frame: a textured ground plane receding from the camera (blur from the
 // near limit through focus to the far limit) with a band of HDR highlights,
@@ -25,6 +32,9 @@
 #include <string>
 #include <vector>
 
+#include <thread>
+
+#include "cl/cl.h"
 #include "lens/lens.h"
 #include "splat/render.h"
 
@@ -78,7 +88,8 @@ struct Result {
   char err[256] = {0};
 };
 
-Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, int reps, float detail) {
+Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, int reps, float detail, bool exact,
+                  int layers) {
   Result r;
   Camera cam;
   cam.mode = Camera::Mode::Artist;
@@ -93,6 +104,8 @@ Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, in
   RenderOptions o;
   o.path = opencl ? RenderOptions::Path::OpenCL : RenderOptions::Path::Cpu;
   o.detail = detail;
+  o.exact = exact;
+  o.max_layers = layers;
   try {
     std::vector<double> ms;
     RenderStats st;
@@ -122,6 +135,66 @@ Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, in
   return r;
 }
 
+// The memory floor: read colour + depth once, write colour once (median of reps).
+Result run_floor(const Frame& f, bool opencl, int reps) {
+  Result r;
+  const size_t n = (size_t)f.w * f.h;
+  std::vector<float> out(4 * n);
+  std::vector<double> ms;
+  try {
+    if (opencl) {
+      std::string why;
+      auto rt = shared_cl_runtime("", &why);
+      if (!rt) throw std::runtime_error("OpenCL unavailable: " + why);
+      ClBuffer bin(rt->buffer(CL_MEM_READ_ONLY, n * 16, f.rgba.data()));
+      ClBuffer bz(rt->buffer(CL_MEM_READ_ONLY, n * 4, f.z.data()));
+      ClBuffer bout(rt->buffer(CL_MEM_WRITE_ONLY, n * 16));
+      cl_kernel k = rt->kernel("bk_memory_floor");
+      int ni = (int)n;
+      clSetKernelArg(k, 0, sizeof(cl_mem), bin.ptr());
+      clSetKernelArg(k, 1, sizeof(cl_mem), bz.ptr());
+      clSetKernelArg(k, 2, sizeof(cl_mem), bout.ptr());
+      clSetKernelArg(k, 3, sizeof(int), &ni);
+      size_t l = 64, g = (n + l - 1) / l * l;
+      for (int i = 0; i < reps + 1; ++i) {
+        auto t0 = std::chrono::steady_clock::now();
+        BK_CL(clEnqueueNDRangeKernel(rt->queue(), k, 1, nullptr, &g, &l, 0, nullptr, nullptr));
+        BK_CL(clFinish(rt->queue()));
+        if (i > 0) ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      }
+      std::snprintf(r.path, sizeof r.path, "opencl: %s", rt->device_name().c_str());
+    } else {
+      int th = (int)std::max(1u, std::thread::hardware_concurrency());
+      for (int i = 0; i < reps + 1; ++i) {
+        auto t0 = std::chrono::steady_clock::now();
+        std::vector<std::thread> pool;
+        for (int t = 0; t < th; ++t)
+          pool.emplace_back([&, t] {
+            size_t a = n * t / th, b = n * (t + 1) / th;
+            for (size_t p = a; p < b; ++p) {
+              bool on = f.z[p] > 0.f;
+              for (int c = 0; c < 4; ++c) out[4 * p + c] = on ? f.rgba[4 * p + c] : 0.f;
+            }
+          });
+        for (auto& t : pool) t.join();
+        if (i > 0) ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+      }
+      std::snprintf(r.path, sizeof r.path, "cpu (%d threads)", th);
+    }
+    std::sort(ms.begin(), ms.end());
+    r.median_ms = ms[ms.size() / 2];
+    r.min_ms = ms.front();
+    r.max_ms = ms.back();
+    r.ok = true;
+  } catch (const std::exception& e) {
+    std::snprintf(r.err, sizeof r.err, "%s", e.what());
+  }
+  struct rusage ru;
+  getrusage(RUSAGE_SELF, &ru);
+  r.peak_mb = ru.ru_maxrss / 1024.0;
+  return r;
+}
+
 std::vector<std::string> split(const std::string& s) {
   std::vector<std::string> v;
   std::stringstream ss(s);
@@ -129,13 +202,42 @@ std::vector<std::string> split(const std::string& s) {
   return v;
 }
 
+
+std::string cpu_model() {
+  std::ifstream f("/proc/cpuinfo");
+  for (std::string line; std::getline(f, line);)
+    if (line.rfind("model name", 0) == 0) return line.substr(line.find(':') + 2);
+  return "unknown CPU";
+}
+
+// Runs fn in a child process so its peak RSS is its own.
+template <class F>
+bool in_child(F&& fn, Result* r) {
+  int fd[2];
+  if (pipe(fd) != 0) return false;
+  pid_t pid = fork();
+  if (pid == 0) {
+    close(fd[0]);
+    Result x = fn();
+    if (write(fd[1], &x, sizeof x) != (ssize_t)sizeof x) _exit(1);
+    _exit(0);
+  }
+  close(fd[1]);
+  bool got = read(fd[0], r, sizeof *r) == (ssize_t)sizeof *r;
+  close(fd[0]);
+  int status = 0;
+  waitpid(pid, &status, 0);
+  if (!got) std::snprintf(r->err, sizeof r->err, "child crashed");
+  return got && r->ok;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
-  int w = 1920, h = 1080, reps = 3;
+  int w = 1920, h = 1080, reps = 3, layers = 16;
   std::string radii = "8,16,32,64", paths = "opencl,cpu", csv = "bench_render.csv", lens_name = "vintage";
-  std::string frame = "ramp";
-  float detail = 0.f;
+  std::string frame = "ramp", modes = "fast,span";
+  float detail = 12.f;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -146,52 +248,71 @@ int main(int argc, char** argv) {
     else if (a == "--height") h = std::stoi(next());
     else if (a == "--radii") radii = next();
     else if (a == "--paths") paths = next();
+    else if (a == "--modes") modes = next();
     else if (a == "--reps") reps = std::stoi(next());
     else if (a == "--csv") csv = next();
     else if (a == "--lens") lens_name = next();
     else if (a == "--frame") frame = next();
     else if (a == "--detail") detail = std::stof(next());
-    else { std::fprintf(stderr, "usage: bench_render [--width W] [--height H] [--radii 8,16] [--paths opencl,cpu] [--reps N] [--csv F] [--lens PRESET] [--frame ramp|constant]\n"); return 2; }
+    else if (a == "--layers") layers = std::stoi(next());
+    else {
+      std::fprintf(stderr, "usage: bench_render [--width W] [--height H] [--radii 8,16] [--paths opencl,cpu] "
+                           "[--modes fast,span,exact] [--detail PX] [--layers N] [--reps N] [--csv F] [--lens PRESET] "
+                           "[--frame ramp|constant]\n");
+      return 2;
+    }
   }
   Lens lens = preset(lens_name);
   char host[256] = {0};
   gethostname(host, sizeof host - 1);
-  std::printf("bench_render: %dx%d, %s frame, lens %s, %d reps (median), %ld cores, host %s\n", w, h, frame.c_str(),
-              lens_name.c_str(), reps, sysconf(_SC_NPROCESSORS_ONLN), host);
-  std::printf("%-8s %6s %10s %10s %10s %9s %8s %6s %8s %8s %8s  %s\n", "path", "R_max", "median_ms", "min_ms", "max_ms",
-              "Mpix/s", "peak_MB", "layers", "prep_ms", "norm_ms", "splat_ms", "device");
+  const std::string cpu = cpu_model();
+  std::printf("bench_render: %dx%d, %s frame, lens %s, layers <= %d, detail %g px (fast), %d reps (median)\n", w, h,
+              frame.c_str(), lens_name.c_str(), layers, detail, reps);
+  std::printf("machine: %s, %ld cores, host %s\n", cpu.c_str(), sysconf(_SC_NPROCESSORS_ONLN), host);
+  std::printf("%-7s %-6s %5s %10s %10s %10s %8s %8s %6s %8s %8s %8s %7s  %s\n", "path", "mode", "R_max", "median_ms",
+              "min_ms", "max_ms", "Mpix/s", "peak_MB", "layers", "prep_ms", "norm_ms", "splat_ms", "x_floor", "device");
   std::ofstream out(csv);
-  out << "frame,lens,path,r_max,width,height,median_ms,min_ms,max_ms,mpix_per_s,peak_mb,layers,device\n";
-  for (const std::string& p : split(paths))
-    for (const std::string& rs : split(radii)) {
-      double rmax = std::stod(rs);
-      int fd[2];
-      if (pipe(fd) != 0) return 1;
-      pid_t pid = fork();
-      if (pid == 0) {
-        close(fd[0]);
-        Frame f = make_frame(w, h, 3.0, rmax, 1000.0, frame == "constant");
-        Result r = run_config(f, lens, rmax, p == "opencl", reps, detail);
-        if (write(fd[1], &r, sizeof r) != (ssize_t)sizeof r) _exit(1);
-        _exit(0);
-      }
-      close(fd[1]);
-      Result r;
-      bool got = read(fd[0], &r, sizeof r) == (ssize_t)sizeof r;
-      close(fd[0]);
-      int status = 0;
-      waitpid(pid, &status, 0);
-      if (!got || !r.ok) {
-        std::printf("%-8s %6.0f  FAILED: %s\n", p.c_str(), rmax, got ? r.err : "child crashed");
-        continue;
-      }
-      double mpix = (double)w * h / 1e6 / (r.median_ms / 1000.0);
-      std::printf("%-8s %6.0f %10.1f %10.1f %10.1f %9.2f %8.0f %6d %8.1f %8.1f %8.1f  %s\n", p.c_str(), rmax, r.median_ms,
-                  r.min_ms, r.max_ms, mpix, r.peak_mb, r.layers, r.prep_ms, r.norm_ms, r.gather_ms, r.path);
-      std::fflush(stdout);
-      out << frame << "," << lens_name << "," << p << "," << rmax << "," << w << "," << h << "," << r.median_ms << "," << r.min_ms << "," << r.max_ms
-          << "," << mpix << "," << r.peak_mb << "," << r.layers << ",\"" << r.path << "\"\n";
+  out << "frame,lens,path,mode,detail,r_max,width,height,median_ms,min_ms,max_ms,mpix_per_s,peak_mb,layers,prep_ms,"
+         "norm_ms,splat_ms,floor_ms,x_floor,cpu,device\n";
+  for (const std::string& p : split(paths)) {
+    const bool ocl = p == "opencl";
+    Result fl;
+    if (!in_child([&] { return run_floor(make_frame(w, h, 3.0, 8.0, 1000.0, frame == "constant"), ocl, 20); }, &fl)) {
+      std::printf("%-7s floor FAILED: %s\n", p.c_str(), fl.err);
+      continue;
     }
+    std::printf("%-7s %-6s %5s %10.2f %10.2f %10.2f %8.1f %8.0f %6s %8s %8s %8s %7s  %s\n", p.c_str(), "floor", "-",
+                fl.median_ms, fl.min_ms, fl.max_ms, (double)w * h / 1e6 / (fl.median_ms / 1000.0), fl.peak_mb, "-", "-",
+                "-", "-", "1.0", fl.path);
+    out << frame << "," << lens_name << "," << p << ",floor,0,0," << w << "," << h << "," << fl.median_ms << ","
+        << fl.min_ms << "," << fl.max_ms << "," << (double)w * h / 1e6 / (fl.median_ms / 1000.0) << "," << fl.peak_mb
+        << ",0,0,0,0," << fl.median_ms << ",1,\"" << cpu << "\",\"" << fl.path << "\"\n";
+    for (const std::string& m : split(modes))
+      for (const std::string& rs : split(radii)) {
+        double rmax = std::stod(rs);
+        float d = m == "fast" ? detail : 0.f;
+        Result r;
+        bool ok = in_child(
+            [&] {
+              Frame f = make_frame(w, h, 3.0, rmax, 1000.0, frame == "constant");
+              return run_config(f, lens, rmax, ocl, reps, d, m == "exact", layers);
+            },
+            &r);
+        if (!ok) {
+          std::printf("%-7s %-6s %5.0f  FAILED: %s\n", p.c_str(), m.c_str(), rmax, r.err);
+          continue;
+        }
+        double mpix = (double)w * h / 1e6 / (r.median_ms / 1000.0);
+        std::printf("%-7s %-6s %5.0f %10.1f %10.1f %10.1f %8.2f %8.0f %6d %8.1f %8.1f %8.1f %7.0f  %s\n", p.c_str(),
+                    m.c_str(), rmax, r.median_ms, r.min_ms, r.max_ms, mpix, r.peak_mb, r.layers, r.prep_ms, r.norm_ms,
+                    r.gather_ms, r.median_ms / fl.median_ms, r.path);
+        std::fflush(stdout);
+        out << frame << "," << lens_name << "," << p << "," << m << "," << d << "," << rmax << "," << w << "," << h
+            << "," << r.median_ms << "," << r.min_ms << "," << r.max_ms << "," << mpix << "," << r.peak_mb << ","
+            << r.layers << "," << r.prep_ms << "," << r.norm_ms << "," << r.gather_ms << "," << fl.median_ms << ","
+            << r.median_ms / fl.median_ms << ",\"" << cpu << "\",\"" << r.path << "\"\n";
+      }
+  }
   std::printf("wrote %s\n", csv.c_str());
   return 0;
 }

@@ -98,7 +98,11 @@
 #define BK_RING_CLASSES 4
 #define BK_L_RFAR (BK_L_OUT + 2 * BK_MAX_OUTLINE)
 #define BK_L_RNEAR (BK_L_RFAR + BK_RING_CLASSES * BK_R_SIZE)
-#define BK_L_SIZE (BK_L_RNEAR + BK_RING_CLASSES * BK_R_SIZE)
+/* per ring class, the stride through the outline's vertices that small
+ * sprites take (a sub-polygon through the blade corners whose deviation from
+ * the outline stays below 0.05 px at the class's largest radius) */
+#define BK_L_OSTRIDE (BK_L_RNEAR + BK_RING_CLASSES * BK_R_SIZE)
+#define BK_L_SIZE (BK_L_OSTRIDE + BK_RING_CLASSES)
 /* class c holds at most bk_ring_class_max(c) rings, for |R| < bk_ring_class_top(c) */
 #define BK_RING_CLASS_OF(aR) ((aR) < 6.0f ? 0 : ((aR) < 12.0f ? 1 : ((aR) < 24.0f ? 2 : 3)))
 

@@ -173,8 +173,11 @@ BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, 
   }
   float px[BK_MAX_OUTLINE], py[BK_MAX_OUTLINE];
   int t = 0, b = 0;
+  int ost = (int)L[BK_L_OSTRIDE + BK_RING_CLASS_OF(aRc)];
+  if (ost < 1) ost = 1;
+  M /= ost;
   for (int i = 0; i < M; ++i) {
-    float ux = L[BK_L_OUT + 2 * i], uy = L[BK_L_OUT + 2 * i + 1];
+    float ux = L[BK_L_OUT + 2 * ost * i], uy = L[BK_L_OUT + 2 * ost * i + 1];
     float d = (s - 1.0f) * (ux * ex + uy * ey);
     /* squeeze along e, scale by the signed radius (near = point mirror), y down */
     px[i] = R * (ux + d * ex);

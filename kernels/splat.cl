@@ -55,3 +55,11 @@ __kernel void bk_stripes(__constant const float* L, __global const float* col,
   bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nslots, nlayers, ncoarse, lmeta, lod,
             rmax, span_radius, y0, sh, D, out);
 }
+
+/* The memory floor of a frame (bench_render): every input pixel (colour and
+ * depth) read once, every output pixel written once, nothing else. */
+__kernel void bk_memory_floor(__global const float4* rgba, __global const float* z, __global float4* out, int n) {
+  int i = get_global_id(0);
+  if (i >= n) return;
+  out[i] = z[i] > 0.0f ? rgba[i] : (float4)(0.0f);
+}

@@ -57,9 +57,6 @@ struct Loaded {
   std::vector<float> raw_depth;  // depth as stored, for pass-through
 };
 
-// Default of --detail (px): see docs/renderer.md, "Levels of detail".
-constexpr double kDefaultDetail = 12.0;
-
 // The settings of a run, parsed once; render() does one frame.
 class FrameRenderer {
  public:
@@ -80,7 +77,7 @@ class FrameRenderer {
     opt.snap_edges = !args.has("--no-edge-snap");
     opt.span_radius = (float)args.number("--span-radius", 0.5);
     if (!(opt.span_radius >= 0.5f)) throw UsageError("--span-radius must be >= 0.5 px");
-    opt.detail = (float)args.number("--detail", kDefaultDetail);
+    opt.detail = (float)args.number("--detail", RenderOptions{}.detail);
     if (!(opt.detail == 0.f || opt.detail >= 2.f)) throw UsageError("--detail must be 0 (off) or >= 2 px");
     if (args.has("--half") && args.has("--float")) throw UsageError("--half and --float exclude each other");
     rules.colour = split_list(args.get("--colour-layers"));

@@ -209,6 +209,32 @@ std::vector<float> Lens::block(int width, int height) const {
   std::vector<float> outline = outline_polygon(L.data());
   L[BK_L_NOUT] = (float)(outline.size() / 2);
   for (size_t i = 0; i < outline.size(); ++i) L[BK_L_OUT + i] = outline[i];
+  // vertex strides for small sprites: the largest power of two dividing the
+  // outline's blade sampling whose sub-polygon deviates from the outline by
+  // at most 0.05 px at the class's largest radius
+  {
+    const float class_top[BK_RING_CLASSES] = {6.f, 12.f, 24.f, INFINITY};
+    const int M = (int)L[BK_L_NOUT];
+    for (int c = 0; c < BK_RING_CLASSES; ++c) {
+      int best = 1;
+      for (int st = 2; std::isfinite(class_top[c]) && blades >= 3 && M > 0 && M % (st * blades) == 0; st *= 2) {
+        // deviation: the outline's radius against the chord's, sampled between sub-polygon vertices
+        double dev = 0;
+        for (int i = 0; i < M; i += st)
+          for (int j = 1; j < st; ++j) {
+            int a = i, b = (i + st) % M;
+            double t = (double)j / st;
+            double cx = L[BK_L_OUT + 2 * a] * (1 - t) + L[BK_L_OUT + 2 * b] * t;
+            double cy = L[BK_L_OUT + 2 * a + 1] * (1 - t) + L[BK_L_OUT + 2 * b + 1] * t;
+            int k = (i + j) % M;
+            dev = std::max(dev, std::hypot(L[BK_L_OUT + 2 * k], L[BK_L_OUT + 2 * k + 1]) - std::hypot(cx, cy));
+          }
+        if (dev * class_top[c] > 0.05) break;
+        best = st;
+      }
+      L[BK_L_OSTRIDE + c] = (float)best;
+    }
+  }
   const int class_max[BK_RING_CLASSES] = {3, 6, 10, 16};
   for (int c = 0; c < BK_RING_CLASSES; ++c) {
     far.write_rings(&L[BK_L_RFAR + c * BK_R_SIZE], kRingTolerance, class_max[c]);
