@@ -3,7 +3,7 @@
 // CSV.  Each configuration runs in a child process so its peak RSS is its own.
 //
 //   bench_render [--width 1920] [--height 1080] [--radii 8,16,32,64]
-//                [--paths opencl,cpu] [--modes fast,span,exact] [--detail 12]
+//                [--paths opencl,cpu] [--modes fast,span,exact] [--detail 8]
 //                [--reps 3] [--csv bench_render.csv] [--lens vintage]
 //                [--frame ramp|constant] [--layers 16]
 //
@@ -237,7 +237,7 @@ int main(int argc, char** argv) {
   int w = 1920, h = 1080, reps = 3, layers = 16;
   std::string radii = "8,16,32,64", paths = "opencl,cpu", csv = "bench_render.csv", lens_name = "vintage";
   std::string frame = "ramp", modes = "fast,span";
-  float detail = 12.f;
+  float detail = 8.f;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
     auto next = [&]() -> std::string {

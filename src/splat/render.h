@@ -39,8 +39,8 @@ struct RenderOptions {
   // radius of at least 2^v * detail px is drawn at 1/2^v resolution (merged
   // particles, bilinear read-back), so its sprites keep at least `detail` px.
   // 0 draws every layer at full resolution (as does `exact`).  The default
-  // keeps coarse-level sprites at 12 px and more (docs/renderer.md).
-  float detail = 12.f;
+  // keeps coarse-level sprites at 8 px and more (docs/renderer.md).
+  float detail = 8.f;
   // Fill the background hidden behind nearer layers (docs/renderer.md).
   bool fill_hidden = true;
   // Give each pixel at a depth edge the depth of the side its colour belongs
