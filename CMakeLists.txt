@@ -42,6 +42,7 @@ add_library(bokeh_core STATIC
   src/image/pass.cpp
   src/cl/cl.cpp
   src/splat/render.cpp
+  src/splat/deep.cpp
   src/pipeline/sequence.cpp
   src/pipeline/aov.cpp
   src/pipeline/file_camera.cpp)

@@ -3,11 +3,15 @@
 #include <gtest/gtest.h>
 #include <sys/stat.h>
 
+#include <OpenImageIO/deepdata.h>
 #include <OpenImageIO/imageio.h>
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
 
 #include "core/error.h"
 #include "image/pass.h"
+#include "splat/deep.h"
 #include "test_util.h"
 
 using namespace bokeh;
@@ -243,4 +247,263 @@ TEST(Cli, NanColourIsReportedAndNotSpread) {
     ASSERT_TRUE(std::isfinite(o.rgba[i])) << i;
     if (i % 4 < 3) EXPECT_NEAR(o.rgba[i], 0.5f, 0.01f) << "pixel " << i / 4;  // no black square
   }
+}
+
+// ---- deep input (docs/renderer.md, "Deep input") ----
+
+namespace {
+
+struct DeepSample {
+  float r, g, b, a, z;
+};
+using DeepPixels = std::vector<std::vector<DeepSample>>;  // w * h pixels, samples in any order
+
+// Writes a deep EXR (deep scanline, or deep tiled 16 x 16) through OIIO;
+// `names` are the channels, taken from r, g, b, a, z in that order.
+void write_deep(const std::string& p, int w, int h, const DeepPixels& px, bool tiled,
+                const std::vector<std::string>& names = {"R", "G", "B", "A", "Z"}) {
+  OIIO::ImageSpec spec(w, h, (int)names.size(), OIIO::TypeDesc::FLOAT);
+  spec.channelnames = names;
+  spec.deep = true;
+  spec.alpha_channel = -1;
+  spec.z_channel = -1;
+  for (size_t c = 0; c < names.size(); ++c) {
+    if (names[c] == "A") spec.alpha_channel = (int)c;
+    if (names[c] == "Z") spec.z_channel = (int)c;
+  }
+  if (tiled) { spec.tile_width = 16; spec.tile_height = 16; }
+  OIIO::DeepData dd;
+  dd.init(spec);
+  for (int i = 0; i < w * h; ++i) dd.set_samples(i, (int)px[i].size());
+  for (int i = 0; i < w * h; ++i)
+    for (size_t s = 0; s < px[i].size(); ++s) {
+      const float v[5] = {px[i][s].r, px[i][s].g, px[i][s].b, px[i][s].a, px[i][s].z};
+      for (size_t c = 0; c < names.size(); ++c) dd.set_deep_value(i, (int)c, (int)s, v[c]);
+    }
+  auto out = OIIO::ImageOutput::create(p);
+  ASSERT_TRUE(out);
+  ASSERT_TRUE(out->open(p, spec)) << out->geterror();
+  ASSERT_TRUE(out->write_deep_image(dd)) << out->geterror();
+  ASSERT_TRUE(out->close());
+}
+
+// Reads a deep pass and renders it as `bokeh render` does (planar z, the split).
+std::vector<float> render_deep_file(const std::string& p, const Camera& cam, const RenderOptions& o,
+                                    RenderStats* st = nullptr, DeepPlanes* planes = nullptr) {
+  RenderPass rp = read_pass(p, {});
+  EXPECT_TRUE(rp.deep);
+  convert_depth(rp.deep_z, rp.width, rp.height, rp.x0, rp.y0, rp.full_width, rp.full_height, rp.full_x, rp.full_y,
+                DepthMode::Z, 0, &rp.deep_offset);
+  DeepPlanes D = split_deep(rp.deep_offset, rp.deep_rgba, rp.deep_z, rp.width, rp.height, cam, rp.full_width);
+  FrameInput fi;
+  fi.rgba = D.front_rgba.data();
+  fi.z = D.front_z.data();
+  fi.behind_rgba = D.behind_rgba.data();
+  fi.behind_z = D.behind_z.data();
+  fi.width = fi.full_width = rp.width;
+  fi.height = fi.full_height = rp.height;
+  auto img = render_frame(fi, cam, Lens(), o, st);
+  if (planes) *planes = std::move(D);
+  return img;
+}
+
+}  // namespace
+
+// Reading: samples sorted front to back, the flat pass is their "over"
+// composite, the front sample's Z is the depth; deep scanline and deep tiled.
+TEST(DeepInput, ReadsSortsAndFlattens) {
+  for (bool tiled : {false, true}) {
+    const int w = 20, h = 18;
+    DeepPixels px(w * h);
+    for (int i = 0; i < w * h; ++i) px[i] = {{0.1f, 0.2f, 0.3f, 1.0f, 9.0f}};
+    // pixel 5: given back to front; a half-transparent red in front of an opaque blue
+    px[5] = {{0.0f, 0.0f, 0.8f, 1.0f, 6.0f}, {0.4f, 0.0f, 0.0f, 0.5f, 2.0f}};
+    px[7] = {};  // no sample: transparent, at infinity
+    std::string p = path(tiled ? "deep_tiled.exr" : "deep_scan.exr");
+    write_deep(p, w, h, px, tiled);
+    RenderPass rp = read_pass(p, {});
+    ASSERT_TRUE(rp.deep);
+    EXPECT_EQ(rp.depth_name, "Z");
+    EXPECT_EQ(rp.deep_offset.back(), (uint32_t)(w * h));  // 1 + 2 + 0 + the rest
+    const uint32_t b = rp.deep_offset[5];
+    ASSERT_EQ(rp.deep_offset[6] - b, 2u);
+    EXPECT_FLOAT_EQ(rp.deep_z[b], 2.0f);  // front first
+    EXPECT_FLOAT_EQ(rp.deep_rgba[4 * b], 0.4f);
+    EXPECT_FLOAT_EQ(rp.deep_z[b + 1], 6.0f);
+    // flattened: 0.4 red over (1 - 0.5) x 0.8 blue, alpha 1
+    EXPECT_FLOAT_EQ(rp.rgba[4 * 5 + 0], 0.4f);
+    EXPECT_FLOAT_EQ(rp.rgba[4 * 5 + 2], 0.4f);
+    EXPECT_FLOAT_EQ(rp.rgba[4 * 5 + 3], 1.0f);
+    EXPECT_FLOAT_EQ(rp.depth[5], 2.0f);
+    EXPECT_EQ(rp.deep_offset[8] - rp.deep_offset[7], 0u);
+    EXPECT_FLOAT_EQ(rp.rgba[4 * 7 + 3], 0.0f);
+    EXPECT_TRUE(std::isinf(rp.depth[7]));
+    EXPECT_FLOAT_EQ(rp.rgba[4 * 9 + 1], 0.2f);
+  }
+}
+
+// The split rule: samples within about one layer of the front one (here R
+// -10 and -9.5: within max(1.5, 10 / 3) px) are one surface; the next
+// surface behind (R 0) takes everything behind it (R 5 too), composited
+// "over" with its own colour, at the depth of its first sample.  The two
+// planes add up to the samples: front group + rear group.
+TEST(DeepInput, SplitKeepsEachSurfacesOwnColour) {
+  Camera cam = bt::artist_camera();
+  const int w = 4, h = 1;
+  auto zr = [&](double R) { return (float)bt::depth_for_radius(cam, R, w); };
+  std::vector<uint32_t> off = {0, 4, 5, 5, 6};
+  std::vector<float> rgba = {0.2f, 0, 0, 0.5f,   0.1f, 0, 0, 0.5f,   0, 0.6f, 0, 0.6f,   0, 0, 0.3f, 1.0f,
+                             0.5f, 0.5f, 0.5f, 1.0f,
+                             NAN, 0, 0, 1.0f};
+  std::vector<float> z = {zr(-10), zr(-9.5), zr(0), zr(5), zr(3), zr(2)};
+  DeepPlanes D = split_deep(off, rgba, z, w, h, cam, w);
+  // front: 0.2 + 0.5 x 0.1 red, alpha 0.75, at R = -10
+  EXPECT_FLOAT_EQ(D.front_rgba[0], 0.25f);
+  EXPECT_FLOAT_EQ(D.front_rgba[3], 0.75f);
+  EXPECT_FLOAT_EQ(D.front_z[0], z[0]);
+  // behind: 0.6 green over (1 - 0.6) x 0.3 blue, alpha 1, undimmed by the front, at R = 0
+  EXPECT_FLOAT_EQ(D.behind_rgba[1], 0.6f);
+  EXPECT_FLOAT_EQ(D.behind_rgba[2], 0.4f * 0.3f);
+  EXPECT_FLOAT_EQ(D.behind_rgba[3], 1.0f);
+  EXPECT_FLOAT_EQ(D.behind_z[0], z[2]);
+  // one sample: the sample itself, nothing behind
+  EXPECT_FLOAT_EQ(D.front_rgba[4], 0.5f);
+  EXPECT_EQ(D.behind_rgba[7], 0.0f);
+  EXPECT_TRUE(std::isinf(D.front_z[2]));  // empty pixel
+  EXPECT_EQ(D.front_rgba[4 * 3 + 3], 0.0f);  // a NaN sample is left out
+  EXPECT_EQ(D.pixels_behind, 1);
+  EXPECT_EQ(D.merged_front, 1);
+  EXPECT_EQ(D.dropped, 1);
+  EXPECT_EQ(D.empty, 2);  // pixel 2, and pixel 3 whose only sample is NaN
+  EXPECT_TRUE(std::isinf(D.front_z[3]));
+}
+
+// A foreground square blurred by 10 px in front of a sharp checker: two
+// samples per pixel inside the square (given back to front).  Behind the
+// blurred edge the real checker must show: the layered composite is
+// a fg + (1 - a) bg with a the foreground's own coverage (rendered alone), so
+// (out - a fg) / (1 - a) recovers the background pixel by pixel.  The flat
+// pass with the fill shows a neighbourhood mean there instead.
+TEST(DeepInput, RealBackgroundShowsBehindBlurredForegroundEdge) {
+  const int w = 120, h = 80;
+  Camera cam = bt::artist_camera();
+  const float zfg = (float)bt::depth_for_radius(cam, -10.0, w), zbg = (float)cam.focus;
+  const float fg[3] = {0.2f, 0.8f, 0.2f};
+  auto inside = [](int x, int y) { return x >= 40 && x < 80 && y >= 20 && y < 60; };
+  auto bgc = [](int x, int y, int k) {
+    bool ch = ((x / 3) + (y / 3)) % 2;
+    const float a[3] = {0.9f, 0.1f, 0.1f}, b[3] = {0.1f, 0.1f, 0.9f};
+    return ch ? a[k] : b[k];
+  };
+  DeepPixels px(w * h);
+  bt::Frame flat(w, h, zbg), fgonly(w, h, zbg, 0, 0, 0, 0);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      DeepSample bs{bgc(x, y, 0), bgc(x, y, 1), bgc(x, y, 2), 1.0f, zbg};
+      px[y * w + x].push_back(bs);
+      flat.set(x, y, bs.r, bs.g, bs.b, zbg);
+      if (inside(x, y)) {
+        px[y * w + x].push_back({fg[0], fg[1], fg[2], 1.0f, zfg});
+        flat.set(x, y, fg[0], fg[1], fg[2], zfg);
+        fgonly.set(x, y, fg[0], fg[1], fg[2], zfg);
+      }
+    }
+  std::string p = path("deep_edge.exr");
+  write_deep(p, w, h, px, false);
+  RenderOptions o;
+  o.path = RenderOptions::Path::Cpu;
+  RenderStats st;
+  DeepPlanes D;
+  auto deep = render_deep_file(p, cam, o, &st, &D);
+  EXPECT_EQ(D.pixels_behind, 40 * 40);
+  EXPECT_EQ(st.behind, 40 * 40);
+  EXPECT_EQ(st.hidden, 0);  // no fill
+  EXPECT_EQ(st.layers, 2);
+  auto filled = render_frame(flat.input(), cam, Lens(), o);  // the flat pass, fill on
+  RenderOptions bare = o;
+  bare.fill_hidden = false;
+  bare.snap_edges = false;
+  auto cover = render_frame(fgonly.input(), cam, Lens(), bare);  // alpha: the foreground's coverage
+  double worst = 0, worst_bg = 0, fill_err = 0;
+  int n = 0;
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      size_t i = (size_t)y * w + x;
+      float a = cover[4 * i + 3];
+      for (int k = 0; k < 3; ++k) {
+        double expect = a * fg[k] + (1 - a) * bgc(x, y, k);
+        worst = std::max(worst, std::fabs(deep[4 * i + k] - expect));
+      }
+      if (inside(x, y) && a < 0.7f) {  // behind the blurred edge, where the background shows
+        ++n;
+        for (int k = 0; k < 3; ++k) {
+          double bg = (deep[4 * i + k] - a * fg[k]) / (1 - a);
+          worst_bg = std::max(worst_bg, std::fabs(bg - bgc(x, y, k)));
+          fill_err += std::fabs((filled[4 * i + k] - a * fg[k]) / (1 - a) - bgc(x, y, k)) / 3;
+        }
+      }
+    }
+  fill_err /= std::max(n, 1);
+  std::printf("deep edge: %d pixels behind the blurred edge; worst |out - (a fg + (1-a) bg)| %.2g, recovered "
+              "background worst error %.2g; flat pass with the fill: mean error %.3f\n",
+              n, worst, worst_bg, fill_err);
+  EXPECT_GT(n, 200);
+  // measured: composite 1.8e-7, recovered background 3.8e-7, the fill 0.267
+  EXPECT_LT(worst, 1e-4);     // the layered composite of the real samples, to float rounding
+  EXPECT_LT(worst_bg, 2e-3);  // the checker itself behind the edge
+  EXPECT_GT(fill_err, 0.1);   // the fill's mean colour is not the checker
+}
+
+// One sample per pixel is a flat pass: the CLI renders it like the flat file
+// with the fill and edge snapping off, to 1e-6; deep tiled here.
+TEST(DeepInput, OneSamplePerPixelRendersLikeTheFlatPass) {
+  const int w = 96, h = 64;
+  std::vector<std::vector<float>> ch(5, std::vector<float>((size_t)w * h));
+  DeepPixels px(w * h);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      size_t i = (size_t)y * w + x;
+      bool c = ((x / 6) + (y / 6)) % 2;
+      float z = (float)(0.8 + 6.0 * x / w), r = c ? 0.8f : 0.1f, g = c ? 0.5f : 0.2f, b = (float)y / h, a = 1;
+      if (x > 30 && x < 50 && y > 15 && y < 35) { z = 1.0f; r = 0.9f; g = 0.1f; b = 0.1f; }
+      if (x > 60 && x < 70 && y > 40 && y < 50) { z = 1.5f; r *= 0.5f; g *= 0.5f; b *= 0.5f; a = 0.5f; }
+      if (x == 20 && y == 50) { r = g = b = 40.0f; z = 3.0f; }
+      float v[5] = {r, g, b, a, z};
+      for (int k = 0; k < 5; ++k) ch[k][i] = v[k];
+      px[i] = {{r, g, b, a, z}};
+    }
+  std::string pf = path("one_flat.exr"), pd = path("one_deep.exr");
+  bt::write_exr(pf, w, h, {"R", "G", "B", "A", "Z"}, ch);
+  write_deep(pd, w, h, px, true);
+  std::string of = path("one_flat_out.exr"), od = path("one_deep_out.exr"), ofill = path("one_fill_out.exr");
+  const std::string cam_args = " --focus-depth 2 --blur-scale 1000 --max-radius 256 --cpu";
+  auto rf = bt::run_bokeh("render " + pf + cam_args + " --no-fill --no-edge-snap -o " + of);
+  ASSERT_EQ(rf.status, 0) << rf.output;
+  auto rd = bt::run_bokeh("render " + pd + cam_args + " --runstats -o " + od);
+  ASSERT_EQ(rd.status, 0) << rd.output;
+  EXPECT_NE(rd.output.find("deep image: 6144 samples (up to 1 in a pixel), 0 pixels with a surface behind"),
+            std::string::npos) << rd.output;
+  EXPECT_NE(rd.output.find("the hidden-background fill and depth-edge snapping are off"), std::string::npos);
+  auto rfill = bt::run_bokeh("render " + pf + cam_args + " -o " + ofill);
+  ASSERT_EQ(rfill.status, 0) << rfill.output;
+  RenderPass a = read_pass(of, {}), b = read_pass(od, {}), c = read_pass(ofill, {});
+  ASSERT_EQ(a.rgba.size(), b.rgba.size());
+  double worst = 0, fill_diff = 0;
+  for (size_t i = 0; i < a.rgba.size(); ++i) {
+    worst = std::max(worst, (double)std::fabs(a.rgba[i] - b.rgba[i]));
+    fill_diff = std::max(fill_diff, (double)std::fabs(a.rgba[i] - c.rgba[i]));
+  }
+  EXPECT_LE(worst, 1e-6);
+  EXPECT_GT(fill_diff, 1e-2);  // the fill would have changed this frame: the comparison means something
+  for (size_t i = 0; i < a.depth.size(); ++i) ASSERT_EQ(a.depth[i], b.depth[i]) << i;  // Z passes through
+}
+
+TEST(DeepInput, DeepWithoutDepthNamesFileAndChannels) {
+  const int w = 8, h = 8;
+  DeepPixels px(w * h, {{0.5f, 0.5f, 0.5f, 1.0f, 0.0f}});
+  std::string p = path("deep_noz.exr");
+  write_deep(p, w, h, px, false, {"R", "G", "B", "A"});
+  expect_fails("render " + p + kCam,
+               p + ": deep image (part 0) has no depth channel: every deep sample needs Z (tried Z, depth.Z, "
+                   "<layer>.Depth.Z; found: R, G, B, A)");
 }

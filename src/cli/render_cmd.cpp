@@ -21,6 +21,7 @@
 #include "pipeline/aov.h"
 #include "pipeline/file_camera.h"
 #include "pipeline/sequence.h"
+#include "splat/deep.h"
 #include "splat/render.h"
 
 namespace bokeh {
@@ -216,8 +217,12 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
     double S = cam.focus * cam.unit_mm, v = cam.focal_mm * S / (S - cam.focal_mm);
     fx = v / cam.sensor_width_mm * pass.full_width;
   }
-  DepthStats ds = convert_depth(pass.depth, pass.width, pass.height, pass.x0, pass.y0, pass.full_width,
-                                pass.full_height, pass.full_x, pass.full_y, mode, fx);
+  if (pass.deep && mode == DepthMode::Inverse)
+    throw Error(in_path + ": deep image: --depth-mode inverse is not supported (deep samples are ordered by Z, front to back)");
+  // deep input: every sample's depth (the front one's is in `depth`, passed through as stored)
+  DepthStats ds = convert_depth(pass.deep ? pass.deep_z : pass.depth, pass.width, pass.height, pass.x0, pass.y0,
+                                pass.full_width, pass.full_height, pass.full_x, pass.full_y, mode, fx,
+                                pass.deep ? &pass.deep_offset : nullptr);
   if (ds.invalid)
     log_warn(in_path + ": " + pass.depth_name + ": " + std::to_string(ds.invalid) +
              " pixels with NaN, zero or negative depth; treated as at infinity");
@@ -232,6 +237,21 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
   fi.offset_y = pass.y0 - pass.full_y;
   fi.full_width = pass.full_width;
   fi.full_height = pass.full_height;
+  // deep input: the front surface and the one behind it (splat/deep.h)
+  DeepPlanes deep;
+  if (pass.deep) {
+    deep = split_deep(pass.deep_offset, pass.deep_rgba, pass.deep_z, pass.width, pass.height, cam, pass.full_width);
+    fi.rgba = deep.front_rgba.data();
+    fi.z = deep.front_z.data();
+    fi.behind_rgba = deep.behind_rgba.data();
+    fi.behind_z = deep.behind_z.data();
+    log_info(in_path + ": deep image: " + std::to_string(deep.samples) + " samples (up to " +
+             std::to_string(deep.max_samples) + " in a pixel), " + std::to_string(deep.pixels_behind) +
+             " pixels with a surface behind the front one; the hidden-background fill and depth-edge snapping are "
+             "off (the samples are real)");
+    if (deep.dropped)
+      log_warn(in_path + ": deep image: " + std::to_string(deep.dropped) + " samples with NaN or Inf colour left out");
+  }
   // colour layers to defocus?  Then the beauty guides every layer's render
   std::vector<AovLayer> layers;
   bool any_colour = false;
@@ -608,7 +628,9 @@ int cmd_render(int argc, char** argv) {
   specs.insert(specs.end(), more.begin(), more.end());
   Args args("render",
             "bokeh render IN.exr -o OUT.exr (--focal-length MM --f-stop N --focus-distance D | --focus-depth D --max-radius PX) [options]\n"
-            "       bokeh render shot.####.exr -o out.####.exr --frames 1001-1100 [--skip-existing] [options]",
+            "       bokeh render shot.####.exr -o out.####.exr --frames 1001-1100 [--skip-existing] [options]\n"
+            "IN.exr: flat (scanline or tiled, any parts) with colour and depth, or deep (deep scanline or deep tiled:\n"
+            "R,G,B(,A),Z(,ZBack) per sample; the front surface and the one behind it are rendered, no fill)",
             specs,
             "bokeh render samples/pass.exr -o out.exr --focal-length 50 --f-stop 1.8 --focus-distance 2.5 --preset vintage --preview out.png");
   args.parse(argc, argv, 2);
@@ -659,6 +681,7 @@ int cmd_render(int argc, char** argv) {
                 st.ms_prepare, st.ms_norm, st.ms_gather, st.ms_total, total);
     std::printf("hidden-background particles %ld, depth-edge pixels split %ld, NaN/Inf colour %ld, clamped %ld\n",
                 st.hidden, st.snapped, st.invalid_color, st.clamped);
+    if (st.behind) std::printf("deep: particles of the surface behind %ld\n", st.behind);
     std::printf("layers: %d, upper bounds (px):", st.layers);
     for (float u : st.layer_upper) std::printf(" %.2f", u);
     std::printf("\n");

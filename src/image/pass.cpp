@@ -3,6 +3,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <OpenImageIO/deepdata.h>
 #include <OpenImageIO/imageio.h>
 #include <algorithm>
 #include <cmath>
@@ -49,6 +50,11 @@ RenderPass& RenderPass::operator=(RenderPass&& o) noexcept {
   extra = std::move(o.extra);
   other_window = std::move(o.other_window);
   attributes = std::move(o.attributes);
+  deep = o.deep;
+  deep_offset = std::move(o.deep_offset);
+  deep_rgba = std::move(o.deep_rgba);
+  deep_z = std::move(o.deep_z);
+  deep_has_zback = o.deep_has_zback;
   metadata = o.metadata;
   o.metadata = nullptr;
   return *this;
@@ -186,6 +192,133 @@ void check_same_window(const OIIO::ImageSpec& a, const OIIO::ImageSpec& b, const
   }
 }
 
+// Deep input: the first deep part.  Colour and depth are found as in a flat
+// pass (R,G,B(,A) or <layer>.R..., Z, depth.Z, ...), in that part; ZBack (or
+// <depth>Back) is read when present and orders samples of equal Z.  Other
+// channels are not passed through (a warning names them).
+RenderPass read_deep(OIIO::ImageInput& in, const FileIndex& all, int part, const std::string& path,
+                     const ReadOptions& opt) {
+  FileIndex fi;
+  fi.parts = all.parts;
+  for (auto& c : all.chans)
+    if (c.part == part) fi.chans.push_back(c);
+  const OIIO::ImageSpec& sp = fi.parts[part];
+  if (!opt.depth_file.empty())
+    throw Error(path + ": deep image: its samples carry their own depth; --depth-file " + opt.depth_file +
+                " cannot be used with deep input");
+  std::string pre;
+  try {
+    pre = find_color_prefix(fi, opt.layer, path);
+  } catch (const Error& e) {
+    throw Error(std::string("deep image: ") + e.what());
+  }
+  const ChanRef* cr[4] = {find(fi, pre + "R"), find(fi, pre + "G"), find(fi, pre + "B"), find(fi, pre + "A")};
+  const ChanRef* dz = find_depth(fi, opt.depth_channel, pre, path);
+  if (!dz)
+    throw Error(path + ": deep image (part " + std::to_string(part) +
+                ") has no depth channel: every deep sample needs Z (tried Z, depth.Z, <layer>.Depth.Z; found: " +
+                channel_list(fi) + "); name it with --depth-channel");
+  const ChanRef* zb = find(fi, dz->name + "Back");
+  if (!zb && dz->name == "Z") zb = find(fi, "ZBack");
+  RenderPass rp;
+  rp.path = path;
+  rp.deep = true;
+  rp.deep_has_zback = zb != nullptr;
+  rp.width = sp.width;
+  rp.height = sp.height;
+  rp.x0 = sp.x;
+  rp.y0 = sp.y;
+  rp.full_width = sp.full_width;
+  rp.full_height = sp.full_height;
+  rp.full_x = sp.full_x;
+  rp.full_y = sp.full_y;
+  if (rp.width <= 0 || rp.height <= 0) throw Error(path + ": empty image");
+  rp.has_alpha = cr[3] != nullptr;
+  for (int i = 0; i < 4; ++i) rp.color_names[i] = cr[i] ? cr[i]->name : "";
+  // the output is flat float (half where the deep file stored half)
+  for (int i = 0; i < 4; ++i) rp.color_half[i] = cr[i] && cr[i]->half;
+  rp.color_part = 0;
+  rp.depth_part = 0;
+  {
+    PartInfo pi;
+    pi.name = sp.get_string_attribute("name", "");
+    pi.width = sp.width; pi.height = sp.height; pi.x0 = sp.x; pi.y0 = sp.y;
+    pi.tile_width = sp.tile_width; pi.tile_height = sp.tile_height;
+    pi.metadata = std::shared_ptr<void>(new OIIO::ParamValueList(sp.extra_attribs),
+                                        [](void* p) { delete static_cast<OIIO::ParamValueList*>(p); });
+    rp.parts.push_back(std::move(pi));
+  }
+  rp.compression = sp.get_string_attribute("compression", "");
+  rp.metadata = new OIIO::ParamValueList(sp.extra_attribs);
+  for (const auto& pv : sp.extra_attribs) rp.attributes[pv.name().string()] = pv.get_string(1 << 20);
+  rp.depth_name = dz->name;
+  rp.depth_half = dz->half;
+  rp.depth_source = path;
+  std::string skipped;
+  for (auto& c : fi.chans) {
+    bool used = &c == dz || &c == zb;
+    for (int k = 0; k < 4; ++k) used |= cr[k] == &c;
+    if (!used) skipped += (skipped.empty() ? "" : ", ") + c.name;
+  }
+  if (!skipped.empty() && opt.keep_extra)
+    log_warn(path + ": deep image: channels " + skipped + " are not passed through (deep input gives R, G, B, A and Z)");
+  if (all.parts.size() > 1) log_warn(path + ": deep image: only part " + std::to_string(part) + " is read");
+
+  OIIO::DeepData dd;
+  if (!in.read_native_deep_image(part, 0, dd))
+    throw Error(path + ": part " + std::to_string(part) + ": deep read failed: " + in.geterror());
+  const size_t npix = (size_t)rp.width * rp.height;
+  if ((size_t)dd.pixels() != npix)
+    throw Error(path + ": deep image: " + std::to_string(dd.pixels()) + " pixels of samples for a " +
+                std::to_string(rp.width) + "x" + std::to_string(rp.height) + " data window");
+  rp.deep_offset.assign(npix + 1, 0);
+  size_t total = 0;
+  for (size_t p = 0; p < npix; ++p) {
+    rp.deep_offset[p] = (uint32_t)total;
+    total += (size_t)dd.samples((int64_t)p);
+    if (total > 0xffffffffu) throw Error(path + ": deep image: more than 2^32 samples");
+  }
+  rp.deep_offset[npix] = (uint32_t)total;
+  rp.deep_rgba.assign(4 * total, 1.f);
+  rp.deep_z.assign(total, 0.f);
+  rp.rgba.assign(4 * npix, 0.f);
+  rp.depth.assign(npix, std::numeric_limits<float>::infinity());
+  std::vector<int> order;
+  std::vector<float> zs, zbs;
+  for (size_t p = 0; p < npix; ++p) {
+    const int ns = dd.samples((int64_t)p);
+    order.resize(ns);
+    zs.resize(ns);
+    zbs.resize(ns);
+    for (int s = 0; s < ns; ++s) {
+      order[s] = s;
+      zs[s] = dd.deep_value((int64_t)p, dz->index, s);
+      zbs[s] = zb ? dd.deep_value((int64_t)p, zb->index, s) : zs[s];
+    }
+    // front to back; NaN depth last (it becomes "at infinity" later)
+    auto key = [](float z) { return std::isnan(z) ? std::numeric_limits<float>::infinity() : z; };
+    std::stable_sort(order.begin(), order.end(), [&](int a, int b) {
+      float za = key(zs[a]), zb2 = key(zs[b]);
+      if (za != zb2) return za < zb2;
+      return key(zbs[a]) < key(zbs[b]);
+    });
+    float acc[4] = {0, 0, 0, 0};
+    for (int k = 0; k < ns; ++k) {
+      const int s = order[k];
+      const size_t q = rp.deep_offset[p] + k;
+      for (int c = 0; c < 4; ++c)
+        if (cr[c]) rp.deep_rgba[4 * q + c] = dd.deep_value((int64_t)p, cr[c]->index, s);
+      rp.deep_z[q] = zs[s];
+      // flattened: front-to-back over
+      const float t = 1.f - acc[3];
+      for (int c = 0; c < 4; ++c) acc[c] += t * rp.deep_rgba[4 * q + c];
+    }
+    for (int c = 0; c < 4; ++c) rp.rgba[4 * p + c] = acc[c];
+    if (ns > 0) rp.depth[p] = rp.deep_z[rp.deep_offset[p]];
+  }
+  return rp;
+}
+
 }  // namespace
 
 std::string describe_channels(const std::string& path) {
@@ -206,6 +339,8 @@ std::string describe_channels(const std::string& path) {
 RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
   auto in = open_input(path);
   FileIndex fi = index_file(*in);
+  for (size_t s = 0; s < fi.parts.size(); ++s)
+    if (fi.parts[s].deep) return read_deep(*in, fi, (int)s, path, opt);
   RenderPass rp;
   rp.path = path;
   std::string pre = find_color_prefix(fi, opt.layer, path);
@@ -332,7 +467,8 @@ RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
 }
 
 DepthStats convert_depth(std::vector<float>& depth, int width, int height, int x0, int y0, int full_width,
-                         int full_height, int full_x, int full_y, DepthMode mode, double fx_px) {
+                         int full_height, int full_x, int full_y, DepthMode mode, double fx_px,
+                         const std::vector<uint32_t>* deep_offset) {
   DepthStats st;
   if (mode == DepthMode::Distance && !(fx_px > 0))
     throw Error("--depth-mode distance: needs the focal length in pixels (give --focal-length and --sensor-width)");
@@ -341,8 +477,10 @@ DepthStats convert_depth(std::vector<float>& depth, int width, int height, int x
   st.zmin = std::numeric_limits<double>::infinity();
   st.zmax = 0;
   for (int j = 0; j < height; ++j)
-    for (int i = 0; i < width; ++i) {
-      float& v = depth[(size_t)j * width + i];
+    for (int i = 0; i < width; ++i)
+    for (size_t p = (size_t)j * width + i, k = deep_offset ? (*deep_offset)[p] : p,
+                e = deep_offset ? (*deep_offset)[p + 1] : p + 1; k < e; ++k) {
+      float& v = depth[k];
       float z;
       if (mode == DepthMode::Inverse) {
         if (std::isnan(v) || v < 0.f) { z = inf; ++st.invalid; }

@@ -2,6 +2,7 @@
 // conventions, atomic EXR writes and previews.  Only this room talks to
 // OpenImageIO.
 #pragma once
+#include <cstdint>
 #include <map>
 #include <memory>
 #include <string>
@@ -60,6 +61,17 @@ struct RenderPass {
   // camera-from-file
   std::map<std::string, std::string> attributes;
   void* metadata = nullptr;             // owned OIIO::ParamValueList of the colour part
+  // Deep input (OpenEXR deep scanline or deep tiled; docs/renderer.md, "Deep
+  // input"): every pixel's samples, sorted front to back by Z (then ZBack):
+  // pixel p holds samples deep_offset[p] .. deep_offset[p + 1] - 1 of
+  // deep_rgba (4 floats each, premultiplied; A = 1 when absent) and deep_z
+  // (depth as stored).  `rgba` then holds their flattened front-to-back "over"
+  // composite (what a flat pass would hold) and `depth` the front sample's Z
+  // (+inf where a pixel has no sample).
+  bool deep = false;
+  std::vector<uint32_t> deep_offset;    // width * height + 1
+  std::vector<float> deep_rgba, deep_z;
+  bool deep_has_zback = false;
   RenderPass() = default;
   RenderPass(const RenderPass&) = delete;
   RenderPass& operator=(const RenderPass&) = delete;
@@ -75,8 +87,8 @@ struct ReadOptions {
   bool keep_extra = true;     // read the other channels for pass-through
 };
 
-// Reads a render pass. Throws bokeh::Error naming the file and what is wrong
-// (for a missing depth channel, the list of channels found).
+// Reads a render pass, flat or deep. Throws bokeh::Error naming the file and
+// what is wrong (for a missing depth channel, the list of channels found).
 RenderPass read_pass(const std::string& path, const ReadOptions& opt);
 
 // Lists "part N (name): ch, ch, ..." for `bokeh render --list-channels`.
@@ -91,9 +103,11 @@ struct DepthStats {
   long infinite = 0;
   double zmin = 0, zmax = 0;
 };
+// With `deep_offset` (RenderPass::deep_offset), `depth` holds deep samples:
+// pixel p's are entries deep_offset[p] .. deep_offset[p + 1] - 1.
 DepthStats convert_depth(std::vector<float>& depth, int width, int height, int x0, int y0,
                          int full_width, int full_height, int full_x, int full_y, DepthMode mode,
-                         double fx_px);
+                         double fx_px, const std::vector<uint32_t>* deep_offset = nullptr);
 
 struct WriteOptions {
   bool half = false;  // every channel as half; otherwise each Channel::half decides

@@ -391,6 +391,9 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   P.w = in.width;
   P.h = in.height;
   const size_t n = (size_t)P.w * P.h;
+  // deep input: the surface behind is real, so no fill and no edge guesses
+  const bool deep = in.behind_rgba && in.behind_z;
+  if (deep) fill_hidden = snap_edges = false;
   P.L = lens.block(in.full_width, in.full_height);
   // optical centre in data-window pixel coordinates
   P.L[BK_L_CX] = 0.5f * in.full_width - in.offset_x;
@@ -469,6 +472,21 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
       rgba = guide = es.prim.data();
     }
   }
+  if (deep) {
+    // the surface behind takes the second grid, as the far parts of split pixels do
+    es.on.assign(n, 0);
+    es.sec.assign(4 * n, 0.f);
+    es.secR.assign(n, 0.f);
+    for (size_t i = 0; i < n; ++i) {
+      const float* c = in.behind_rgba + 4 * i;
+      if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f) continue;
+      if (!(std::isfinite(c[0]) && std::isfinite(c[1]) && std::isfinite(c[2]) && std::isfinite(c[3]))) continue;
+      es.on[i] = 1;
+      for (int k = 0; k < 4; ++k) es.sec[4 * i + k] = c[k];
+      es.secR[i] = (float)cam.radius_px(in.behind_z[i], in.full_width);
+      ++st.behind;
+    }
+  }
   // the layer plan sees the far parts of split pixels too
   std::vector<float> Rall(R);
   std::vector<unsigned char> vall(valid);
@@ -482,6 +500,11 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   int pad = 0;
   for (int x = 0; x < P.w; ++x) pad = std::max({pad, bk_footprint(R[x]), bk_footprint(R[(size_t)(P.h - 1) * P.w + x])});
   for (int y = 0; y < P.h; ++y) pad = std::max({pad, bk_footprint(R[(size_t)y * P.w]), bk_footprint(R[(size_t)y * P.w + P.w - 1])});
+  if (deep)  // and among the surfaces behind them
+    for (size_t i = 0; i < n; ++i) {
+      int x = (int)(i % P.w), y = (int)(i / P.w);
+      if (es.on[i] && (x == 0 || y == 0 || x == P.w - 1 || y == P.h - 1)) pad = std::max(pad, bk_footprint(es.secR[i]));
+    }
   P.pad = pad;
   P.pw = P.w + 2 * pad;
   P.ph = P.h + 2 * pad;

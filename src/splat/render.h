@@ -51,6 +51,7 @@ struct RenderStats {
   long clamped = 0;             // radii clamped to the camera's max radius
   long hidden = 0;              // hidden-background particles added
   long snapped = 0;             // edge pixels moved to the depth of their colour's side
+  long behind = 0;              // particles of the surface behind (FrameInput::behind_rgba)
   double max_radius = 0;
   double ms_prepare = 0, ms_norm = 0, ms_gather = 0, ms_total = 0;
 };
@@ -68,6 +69,15 @@ struct FrameInput {
   // of a frame with the beauty as their guide and they add up to the beauty
   // after defocus exactly as before.  Null: `rgba` guides itself.
   const float* guide = nullptr;
+  // Optional second surface per pixel (deep input, splat/deep.h): what lies
+  // behind the pixel's own surface, as one more particle of its own: RGBA
+  // premultiplied with its own colour (not dimmed by the front one: the
+  // layered compositor does the occlusion) and planar z.  Pixels with nothing
+  // behind hold 0 in all four channels.  Given (both pointers set), these
+  // particles take the place of the hidden-background fill and of the
+  // depth-edge splits: fill_hidden and snap_edges are off for the render.
+  const float* behind_rgba = nullptr;
+  const float* behind_z = nullptr;
   int width = 0, height = 0;
   int offset_x = 0, offset_y = 0;
   int full_width = 0, full_height = 0;
