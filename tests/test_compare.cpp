@@ -15,6 +15,7 @@
 #include "compare/metrics.h"
 #include "compare/process.h"
 #include "core/error.h"
+#include "image/pass.h"
 #include "test_util.h"
 
 using namespace bokeh::compare;
@@ -523,4 +524,73 @@ TEST(CompareCli, SweepWritesTheWhereMethodsFailTable) {
   EXPECT_EQ(n_noise, 3);
   EXPECT_EQ(csv_lines(out + "/where_methods_fail.csv"), 1 + 3 * 2 + 3);
   EXPECT_NE(bt::read_file(out + "/report.html").find("where methods fail"), std::string::npos);
+}
+
+// ---- the splat renderer at a depth edge, against the ray-traced reference ----
+
+// Two planes (docs/renderer.md, "At depth edges, measured"): a board at 0.7 m,
+// blurred by a sprite radius of 10.8 px, over the left half of a sharp checker
+// wall in focus at 4 m; 160 x 100, traced by `bokeh trace` (8 x 8 pinhole
+// samples, a 32-spp stratified reference).  The renderer renders the pinhole
+// pass; the edge-band error (tone-mapped RMSE in the 4 px band around the
+// sprite-radius jump, src/compare/metrics.h) of the default settings must be
+// well below that of the single-layer renderer (max_layers 1, fill off, edge
+// snap off), which lets the board's blur spread over the wall as a plain sum
+// and has nothing behind the board's blurred edge.
+// Measured (2 vCPU test machine, 2026-12-12): default 0.0492, single layer
+// 0.1479 (ratio 0.33); the reference's own noise (half the RMS difference of
+// two seeds) 0.0086; whole frame 0.0155 vs 0.0399.  About 1 s, so no label.
+TEST(EdgeBandReference, TwoPlanesLayeredBeatsSingleLayer) {
+  const std::string dir = bt::temp_dir() + "/two_planes";
+  ASSERT_EQ(std::system(("mkdir -p " + dir).c_str()), 0);
+  nlohmann::json s;
+  s["camera"] = {{"resolution", {160, 100}}, {"focal_length_mm", 85}, {"sensor_width_mm", 36.0}, {"f_stop", 1.8},
+                 {"focus_distance", 4.0}, {"look_at", {0, 0, -1}}, {"units", "m"}};
+  s["lens"] = {{"preset", "ideal"}};
+  s["primitives"] = {
+      {{"type", "rectangle"}, {"center", {0, 0, -4}}, {"u", {3, 0, 0}}, {"v", {0, 2, 0}},
+       {"material", {{"color", {{"checker", {{"a", {0.85, 0.8, 0.7}}, {"b", {0.15, 0.2, 0.3}}, {"scale", 0.05}}}}}}}},
+      {{"type", "rectangle"}, {"center", {-0.1, 0, -0.7}}, {"u", {0.2, 0, 0}}, {"v", {0, 0.3, 0}},
+       {"material", {{"color", {{"checker", {{"a", {0.9, 0.35, 0.1}}, {"b", {0.5, 0.15, 0.05}}, {"scale", 0.02}}}}}}}}};
+  const std::string scene = dir + "/two_planes.json", pin = dir + "/pin.exr", ref = dir + "/ref.exr",
+                    ref2 = dir + "/ref2.exr", lay = dir + "/layered.exr", one = dir + "/single.exr";
+  bt::write_file(scene, s.dump(1));
+  auto t = bt::run_bokeh("trace " + scene + " --pinhole " + pin + " --reference " + ref +
+                         " --spp 32 --stratified --pinhole-aa 8 -q");
+  ASSERT_EQ(t.status, 0) << t.output;
+  auto t2 = bt::run_bokeh("trace " + scene + " --reference " + ref2 + " --spp 32 --stratified --seed 1 -q");
+  ASSERT_EQ(t2.status, 0) << t2.output;
+  auto r1 = bt::run_bokeh("render " + pin + " -o " + lay + " --cpu -q");
+  ASSERT_EQ(r1.status, 0) << r1.output;
+  auto r2 = bt::run_bokeh("render " + pin + " -o " + one + " --cpu -q --layers 1 --no-fill --no-edge-snap");
+  ASSERT_EQ(r2.status, 0) << r2.output;
+
+  bokeh::RenderPass p = bokeh::read_pass(pin, {});
+  bokeh::ReadOptions with_depth;
+  with_depth.depth_file = pin;  // the reference's own depth is not needed
+  auto img = [&](const std::string& f) {
+    bokeh::RenderPass q = bokeh::read_pass(f, with_depth);
+    EXPECT_EQ(q.width, p.width);
+    return tonemap(from_rgba(q.rgba, q.width, q.height));
+  };
+  bokeh::Camera cam;
+  cam.focal_mm = 85;
+  cam.fstop = 1.8;
+  cam.focus = 4;
+  cam.sensor_width_mm = 36;
+  cam.unit_mm = 1000;
+  cam.max_radius = 256;
+  std::vector<uint8_t> band = edge_band(p.depth, p.width, p.height, &cam, p.full_width, BandOptions{});
+  size_t nb = 0;
+  for (uint8_t b : band) nb += b;
+  Image R = img(ref), R2 = img(ref2), L = img(lay), S = img(one);
+  const double e_lay = rmse(L, R, &band), e_one = rmse(S, R, &band), noise = 0.5 * rmse(R, R2, &band);
+  std::printf("two planes, edge band (%zu px): tone-mapped RMSE default %.4f, single layer %.4f (ratio %.2f), "
+              "reference noise %.4f; whole frame %.4f vs %.4f\n",
+              nb, e_lay, e_one, e_lay / e_one, noise, rmse(L, R), rmse(S, R));
+  EXPECT_EQ(nb, 1000u);  // the band: 10 columns (the edge pair and 4 px either side) x 100 rows
+  EXPECT_LT(noise, 0.02);       // the reference resolves the difference
+  EXPECT_LT(e_lay, 0.07);       // measured 0.0492
+  EXPECT_LT(e_lay, 0.5 * e_one);  // measured 0.33x
+  EXPECT_GT(e_one, 0.10);       // measured 0.148: the failure the layers and the fill remove
 }
