@@ -1,6 +1,8 @@
 // bokeh compare: the metrics on synthetic images, the subprocess runner, and
 // the harness end to end on a tiny scene (docs/compare.md).
 #include <gtest/gtest.h>
+#include <OpenImageIO/deepdata.h>
+#include <OpenImageIO/imageio.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -10,6 +12,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <thread>
+#include <tuple>
 
 #include "compare/harness.h"
 #include "compare/metrics.h"
@@ -528,69 +531,167 @@ TEST(CompareCli, SweepWritesTheWhereMethodsFailTable) {
 
 // ---- the splat renderer at a depth edge, against the ray-traced reference ----
 
+namespace {
+
 // Two planes (docs/renderer.md, "At depth edges, measured"): a board at 0.7 m,
 // blurred by a sprite radius of 10.8 px, over the left half of a sharp checker
-// wall in focus at 4 m; 160 x 100, traced by `bokeh trace` (8 x 8 pinhole
-// samples, a 32-spp stratified reference).  The renderer renders the pinhole
-// pass; the edge-band error (tone-mapped RMSE in the 4 px band around the
-// sprite-radius jump, src/compare/metrics.h) of the default settings must be
-// well below that of the single-layer renderer (max_layers 1, fill off, edge
-// snap off), which lets the board's blur spread over the wall as a plain sum
-// and has nothing behind the board's blurred edge.
-// Measured (2 vCPU test machine, 2026-12-12): default 0.0492, single layer
-// 0.1479 (ratio 0.33); the reference's own noise (half the RMS difference of
-// two seeds) 0.0086; whole frame 0.0155 vs 0.0399.  About 1 s, so no label.
-TEST(EdgeBandReference, TwoPlanesLayeredBeatsSingleLayer) {
-  const std::string dir = bt::temp_dir() + "/two_planes";
-  ASSERT_EQ(std::system(("mkdir -p " + dir).c_str()), 0);
+// wall in focus at 4 m; 160 x 100.  Either plane may be left out.
+std::string two_plane_scene(const std::string& dir, const std::string& name, bool wall, bool board) {
   nlohmann::json s;
   s["camera"] = {{"resolution", {160, 100}}, {"focal_length_mm", 85}, {"sensor_width_mm", 36.0}, {"f_stop", 1.8},
                  {"focus_distance", 4.0}, {"look_at", {0, 0, -1}}, {"units", "m"}};
   s["lens"] = {{"preset", "ideal"}};
-  s["primitives"] = {
-      {{"type", "rectangle"}, {"center", {0, 0, -4}}, {"u", {3, 0, 0}}, {"v", {0, 2, 0}},
-       {"material", {{"color", {{"checker", {{"a", {0.85, 0.8, 0.7}}, {"b", {0.15, 0.2, 0.3}}, {"scale", 0.05}}}}}}}},
-      {{"type", "rectangle"}, {"center", {-0.1, 0, -0.7}}, {"u", {0.2, 0, 0}}, {"v", {0, 0.3, 0}},
-       {"material", {{"color", {{"checker", {{"a", {0.9, 0.35, 0.1}}, {"b", {0.5, 0.15, 0.05}}, {"scale", 0.02}}}}}}}}};
-  const std::string scene = dir + "/two_planes.json", pin = dir + "/pin.exr", ref = dir + "/ref.exr",
-                    ref2 = dir + "/ref2.exr", lay = dir + "/layered.exr", one = dir + "/single.exr";
-  bt::write_file(scene, s.dump(1));
-  auto t = bt::run_bokeh("trace " + scene + " --pinhole " + pin + " --reference " + ref +
-                         " --spp 32 --stratified --pinhole-aa 8 -q");
-  ASSERT_EQ(t.status, 0) << t.output;
-  auto t2 = bt::run_bokeh("trace " + scene + " --reference " + ref2 + " --spp 32 --stratified --seed 1 -q");
-  ASSERT_EQ(t2.status, 0) << t2.output;
-  auto r1 = bt::run_bokeh("render " + pin + " -o " + lay + " --cpu -q");
-  ASSERT_EQ(r1.status, 0) << r1.output;
-  auto r2 = bt::run_bokeh("render " + pin + " -o " + one + " --cpu -q --layers 1 --no-fill --no-edge-snap");
-  ASSERT_EQ(r2.status, 0) << r2.output;
+  s["primitives"] = nlohmann::json::array();
+  if (wall)
+    s["primitives"].push_back(
+        {{"type", "rectangle"}, {"center", {0, 0, -4}}, {"u", {3, 0, 0}}, {"v", {0, 2, 0}},
+         {"material", {{"color", {{"checker", {{"a", {0.85, 0.8, 0.7}}, {"b", {0.15, 0.2, 0.3}}, {"scale", 0.05}}}}}}}});
+  if (board)
+    s["primitives"].push_back(
+        {{"type", "rectangle"}, {"center", {-0.1, 0, -0.7}}, {"u", {0.2, 0, 0}}, {"v", {0, 0.3, 0}},
+         {"material", {{"color", {{"checker", {{"a", {0.9, 0.35, 0.1}}, {"b", {0.5, 0.15, 0.05}}, {"scale", 0.02}}}}}}}});
+  std::string path = dir + "/" + name + ".json";
+  bt::write_file(path, s.dump(1));
+  return path;
+}
 
-  bokeh::RenderPass p = bokeh::read_pass(pin, {});
-  bokeh::ReadOptions with_depth;
-  with_depth.depth_file = pin;  // the reference's own depth is not needed
-  auto img = [&](const std::string& f) {
+// The traced scene, its edge band, and the error of any output in it.
+struct TwoPlanes {
+  std::string dir, pin, ref;
+  bokeh::RenderPass pass;
+  std::vector<uint8_t> band;
+  Image R, R2;  // the reference (tone-mapped) and a second one of another seed
+  TwoPlanes() : dir(bt::temp_dir() + "/two_planes") {
+    EXPECT_EQ(std::system(("mkdir -p " + dir).c_str()), 0);
+    const std::string scene = two_plane_scene(dir, "two_planes", true, true), ref2 = dir + "/ref2.exr";
+    pin = dir + "/pin.exr";
+    ref = dir + "/ref.exr";
+    auto t = bt::run_bokeh("trace " + scene + " --pinhole " + pin + " --reference " + ref +
+                           " --spp 32 --stratified --pinhole-aa 8 -q");
+    EXPECT_EQ(t.status, 0) << t.output;
+    auto t2 = bt::run_bokeh("trace " + scene + " --reference " + ref2 + " --spp 32 --stratified --seed 1 -q");
+    EXPECT_EQ(t2.status, 0) << t2.output;
+    pass = bokeh::read_pass(pin, {});
+    bokeh::Camera cam;
+    cam.focal_mm = 85;
+    cam.fstop = 1.8;
+    cam.focus = 4;
+    cam.sensor_width_mm = 36;
+    cam.unit_mm = 1000;
+    cam.max_radius = 256;
+    band = edge_band(pass.depth, pass.width, pass.height, &cam, pass.full_width, BandOptions{});
+    R = image(ref);
+    R2 = image(ref2);
+  }
+  Image image(const std::string& f) const {
+    bokeh::ReadOptions with_depth;
+    with_depth.depth_file = pin;  // a reference has no depth of its own to use
     bokeh::RenderPass q = bokeh::read_pass(f, with_depth);
-    EXPECT_EQ(q.width, p.width);
+    EXPECT_EQ(q.width, pass.width);
     return tonemap(from_rgba(q.rgba, q.width, q.height));
-  };
-  bokeh::Camera cam;
-  cam.focal_mm = 85;
-  cam.fstop = 1.8;
-  cam.focus = 4;
-  cam.sensor_width_mm = 36;
-  cam.unit_mm = 1000;
-  cam.max_radius = 256;
-  std::vector<uint8_t> band = edge_band(p.depth, p.width, p.height, &cam, p.full_width, BandOptions{});
-  size_t nb = 0;
-  for (uint8_t b : band) nb += b;
-  Image R = img(ref), R2 = img(ref2), L = img(lay), S = img(one);
-  const double e_lay = rmse(L, R, &band), e_one = rmse(S, R, &band), noise = 0.5 * rmse(R, R2, &band);
+  }
+  size_t band_pixels() const {
+    size_t n = 0;
+    for (uint8_t b : band) n += b;
+    return n;
+  }
+  // renders `in` with `args`; the tone-mapped RMSE in the band (whole frame through `whole`)
+  double band_error(const std::string& in, const std::string& name, const std::string& args,
+                    double* whole = nullptr) const {
+    const std::string out = dir + "/" + name + ".exr";
+    auto r = bt::run_bokeh("render " + in + " -o " + out + " --cpu -q " + args);
+    EXPECT_EQ(r.status, 0) << r.output;
+    Image o = image(out);
+    if (whole) *whole = rmse(o, R);
+    return rmse(o, R, &band);
+  }
+};
+
+}  // namespace
+
+// Traced by `bokeh trace` (8 x 8 pinhole samples, a 32-spp stratified
+// reference), the pinhole pass rendered by the splat renderer: the edge-band
+// error (tone-mapped RMSE in the 4 px band around the sprite-radius jump,
+// src/compare/metrics.h) of the default settings must be well below that of
+// the single-layer renderer (max_layers 1, fill off, edge snap off), which
+// lets the board's blur spread over the wall as a plain sum and has nothing
+// behind the board's blurred edge.
+// Measured (2 vCPU test machine, 2026-12-12): default 0.0492, single layer
+// 0.1479 (ratio 0.33); the reference's own noise (half the RMS difference of
+// two seeds) 0.0086; whole frame 0.0155 vs 0.0399.  About 1 s, so no label.
+TEST(EdgeBandReference, TwoPlanesLayeredBeatsSingleLayer) {
+  TwoPlanes T;
+  double w_lay = 0, w_one = 0;
+  const double e_lay = T.band_error(T.pin, "layered", "", &w_lay);
+  const double e_one = T.band_error(T.pin, "single", "--layers 1 --no-fill --no-edge-snap", &w_one);
+  const double noise = 0.5 * rmse(T.R, T.R2, &T.band);
   std::printf("two planes, edge band (%zu px): tone-mapped RMSE default %.4f, single layer %.4f (ratio %.2f), "
               "reference noise %.4f; whole frame %.4f vs %.4f\n",
-              nb, e_lay, e_one, e_lay / e_one, noise, rmse(L, R), rmse(S, R));
-  EXPECT_EQ(nb, 1000u);  // the band: 10 columns (the edge pair and 4 px either side) x 100 rows
-  EXPECT_LT(noise, 0.02);       // the reference resolves the difference
-  EXPECT_LT(e_lay, 0.07);       // measured 0.0492
-  EXPECT_LT(e_lay, 0.5 * e_one);  // measured 0.33x
-  EXPECT_GT(e_one, 0.10);       // measured 0.148: the failure the layers and the fill remove
+              T.band_pixels(), e_lay, e_one, e_lay / e_one, noise, w_lay, w_one);
+  EXPECT_EQ(T.band_pixels(), 1000u);  // the band: 10 columns (the edge pair and 4 px either side) x 100 rows
+  EXPECT_LT(noise, 0.02);             // the reference resolves the difference
+  EXPECT_LT(e_lay, 0.07);             // measured 0.0492
+  EXPECT_LT(e_lay, 0.5 * e_one);      // measured 0.33x
+  EXPECT_GT(e_one, 0.10);             // measured 0.148: the failure the layers and the fill remove
+}
+
+// The same scene as a deep image: the board alone and the wall alone traced
+// as pinhole passes, merged per pixel into a deep EXR (the board's sample,
+// with its coverage as alpha, in front of the wall's), rendered from the file
+// with `bokeh render`.  The wall behind the board's blurred edge is then the
+// real wall, not the fill's neighbourhood mean: the edge-band error must drop
+// below the flat pass's (with the fill).
+// Measured (2026-12-12): deep 0.0144, flat with the fill 0.0492 (0.29x),
+// whole frame 0.0090 vs 0.0155 (reference noise in the band 0.0086).  ~1.5 s.
+TEST(EdgeBandReference, DeepTwoPlanesShowTheRealWallBehindTheEdge) {
+  TwoPlanes T;
+  const std::string fg = T.dir + "/board.exr", bg = T.dir + "/wall.exr", deep = T.dir + "/deep.exr";
+  for (auto [pass, wall, board] : {std::make_tuple(fg, false, true), std::make_tuple(bg, true, false)}) {
+    auto r = bt::run_bokeh("trace " + two_plane_scene(T.dir, wall ? "wall" : "board", wall, board) + " --pinhole " +
+                           pass + " --pinhole-aa 8 -q");
+    ASSERT_EQ(r.status, 0) << r.output;
+  }
+  bokeh::RenderPass F = bokeh::read_pass(fg, {}), B = bokeh::read_pass(bg, {});
+  const int w = F.width, h = F.height;
+  OIIO::ImageSpec spec(w, h, 5, OIIO::TypeDesc::FLOAT);
+  spec.channelnames = {"R", "G", "B", "A", "Z"};
+  spec.alpha_channel = 3;
+  spec.z_channel = 4;
+  spec.deep = true;
+  for (auto& kv : T.pass.attributes)
+    if (kv.first.rfind("bokeh:", 0) == 0) spec.attribute(kv.first, kv.second);  // the camera and lens
+  OIIO::DeepData dd;
+  dd.init(spec);
+  long two = 0;
+  for (int i = 0; i < w * h; ++i) {
+    const bool front = F.rgba[4 * i + 3] > 0.f;
+    dd.set_samples(i, front ? 2 : 1);
+    two += front;
+  }
+  for (int i = 0; i < w * h; ++i) {
+    int s = 0;
+    if (F.rgba[4 * i + 3] > 0.f) {
+      // the board's depth (one ray through the pixel centre: +inf where that ray missed it)
+      const float z = std::isfinite(F.depth[i]) ? F.depth[i] : 0.7f;
+      for (int c = 0; c < 4; ++c) dd.set_deep_value(i, c, s, F.rgba[4 * i + c]);
+      dd.set_deep_value(i, 4, s++, z);
+    }
+    for (int c = 0; c < 4; ++c) dd.set_deep_value(i, c, s, B.rgba[4 * i + c]);
+    dd.set_deep_value(i, 4, s, B.depth[i]);
+  }
+  {
+    auto out = OIIO::ImageOutput::create(deep);
+    ASSERT_TRUE(out && out->open(deep, spec)) << OIIO::geterror();
+    ASSERT_TRUE(out->write_deep_image(dd)) << out->geterror();
+    ASSERT_TRUE(out->close());
+  }
+  double w_deep = 0, w_flat = 0;
+  const double e_deep = T.band_error(deep, "deep", "", &w_deep);
+  const double e_flat = T.band_error(T.pin, "flat", "", &w_flat);
+  std::printf("two planes as a deep image (%ld pixels with two samples): edge-band RMSE deep %.4f, flat with the "
+              "fill %.4f (%.2fx); whole frame %.4f vs %.4f\n",
+              two, e_deep, e_flat, e_deep / e_flat, w_deep, w_flat);
+  EXPECT_EQ(two, 80L * h);          // the board covers the left half
+  EXPECT_LT(e_deep, 0.025);         // measured 0.0144
+  EXPECT_LT(e_deep, 0.5 * e_flat);  // measured 0.29x
 }
