@@ -493,6 +493,8 @@ TEST(DeepInput, OneSamplePerPixelRendersLikeTheFlatPass) {
     worst = std::max(worst, (double)std::fabs(a.rgba[i] - b.rgba[i]));
     fill_diff = std::max(fill_diff, (double)std::fabs(a.rgba[i] - c.rgba[i]));
   }
+  std::printf("one sample per pixel: deep vs flat (no fill, no snap) largest difference %.3g; flat with the fill "
+              "differs by up to %.3g\n", worst, fill_diff);
   EXPECT_LE(worst, 1e-6);
   EXPECT_GT(fill_diff, 1e-2);  // the fill would have changed this frame: the comparison means something
   for (size_t i = 0; i < a.depth.size(); ++i) ASSERT_EQ(a.depth[i], b.depth[i]) << i;  // Z passes through
