@@ -339,6 +339,18 @@ TEST(DeepInput, ReadsSortsAndFlattens) {
     EXPECT_FLOAT_EQ(rp.rgba[4 * 7 + 3], 0.0f);
     EXPECT_TRUE(std::isinf(rp.depth[7]));
     EXPECT_FLOAT_EQ(rp.rgba[4 * 9 + 1], 0.2f);
+    // every sample's depth converts as its pixel's would (distance to the eye -> planar z here)
+    std::vector<float> flat(rp.deep_z.size());
+    for (int i = 0; i < w * h; ++i)
+      for (uint32_t k = rp.deep_offset[i]; k < rp.deep_offset[i + 1]; ++k) {
+        std::vector<float> one(w * h, 1.f);
+        one[i] = rp.deep_z[k];
+        convert_depth(one, w, h, 0, 0, w, h, 0, 0, DepthMode::Distance, 30.0);
+        flat[k] = one[i];
+      }
+    convert_depth(rp.deep_z, w, h, 0, 0, w, h, 0, 0, DepthMode::Distance, 30.0, &rp.deep_offset);
+    for (size_t k = 0; k < flat.size(); ++k) ASSERT_EQ(rp.deep_z[k], flat[k]) << k;
+    EXPECT_LT(rp.deep_z[b], 2.0f);  // off-centre: planar z below the distance
   }
 }
 
@@ -447,6 +459,14 @@ TEST(DeepInput, RealBackgroundShowsBehindBlurredForegroundEdge) {
   std::printf("deep edge: %d pixels behind the blurred edge; worst |out - (a fg + (1-a) bg)| %.2g, recovered "
               "background worst error %.2g; flat pass with the fill: mean error %.3f\n",
               n, worst, worst_bg, fill_err);
+  // the OpenCL path renders the second grid the same way (CpuVsOpenCL's tolerance)
+  RenderOptions ocl = o;
+  ocl.path = RenderOptions::Path::OpenCL;
+  auto deep_cl = render_deep_file(p, cam, ocl);
+  size_t bad = 0;
+  for (size_t k = 0; k < deep.size(); ++k)
+    if (std::fabs(deep[k] - deep_cl[k]) > 1e-5 * std::fabs(deep[k]) + 2e-6) ++bad;
+  EXPECT_EQ(bad, 0u) << "cpu vs opencl";
   EXPECT_GT(n, 200);
   // measured: composite 1.8e-7, recovered background 3.8e-7, the fill 0.267
   EXPECT_LT(worst, 1e-4);     // the layered composite of the real samples, to float rounding
@@ -498,6 +518,17 @@ TEST(DeepInput, OneSamplePerPixelRendersLikeTheFlatPass) {
   EXPECT_LE(worst, 1e-6);
   EXPECT_GT(fill_diff, 1e-2);  // the fill would have changed this frame: the comparison means something
   for (size_t i = 0; i < a.depth.size(); ++i) ASSERT_EQ(a.depth[i], b.depth[i]) << i;  // Z passes through
+}
+
+TEST(DeepInput, DepthFileAndInverseDepthAreRefused) {
+  const int w = 8, h = 8;
+  DeepPixels px(w * h, {{0.5f, 0.5f, 0.5f, 1.0f, 3.0f}});
+  std::string p = path("deep_ok.exr"), d = simple_pass("deep_depthfile.exr");
+  write_deep(p, w, h, px, false);
+  expect_fails("render " + p + kCam + " --depth-file " + d,
+               p + ": deep image: its samples carry their own depth; --depth-file " + d + " cannot be used");
+  expect_fails("render " + p + kCam + " --depth-mode inverse",
+               p + ": deep image: --depth-mode inverse is not supported");
 }
 
 TEST(DeepInput, DeepWithoutDepthNamesFileAndChannels) {
