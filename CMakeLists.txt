@@ -84,6 +84,9 @@ if(BOKEH_HAVE_FIT)
 endif()
 
 # the kernels must compile: run the checker after building it
+# two flat passes (foreground alone, what is behind it) -> a deep EXR (docs/renderer.md, "Deep input")
+add_executable(bokeh_deep_merge tools/deep_merge.cpp)
+target_link_libraries(bokeh_deep_merge PRIVATE OpenImageIO::OpenImageIO)
 add_executable(bokeh_clcheck tools/clcheck.cpp)
 target_link_libraries(bokeh_clcheck PRIVATE OpenCL::OpenCL bokeh_kernels)
 if(BOKEH_CHECK_KERNELS)

@@ -467,6 +467,18 @@ TEST(DeepInput, RealBackgroundShowsBehindBlurredForegroundEdge) {
   for (size_t k = 0; k < deep.size(); ++k)
     if (std::fabs(deep[k] - deep_cl[k]) > 1e-5 * std::fabs(deep[k]) + 2e-6) ++bad;
   EXPECT_EQ(bad, 0u) << "cpu vs opencl";
+  // one layer (--layers 1): the surface behind is composited into its front
+  // particle, so the deep pass renders as its flat pass does (not front + rear)
+  RenderOptions one = bare;
+  one.max_layers = 1;
+  RenderOptions one_deep = o;
+  one_deep.max_layers = 1;
+  RenderStats st1;
+  auto d1 = render_deep_file(p, cam, one_deep, &st1), f1 = render_frame(flat.input(), cam, Lens(), one);
+  double worst1 = 0;
+  for (size_t k = 0; k < d1.size(); ++k) worst1 = std::max(worst1, (double)std::fabs(d1[k] - f1[k]));
+  EXPECT_LE(worst1, 1e-6);
+  EXPECT_EQ(st1.behind, 0);
   EXPECT_GT(n, 200);
   // measured: composite 1.8e-7, recovered background 3.8e-7, the fill 0.267
   EXPECT_LT(worst, 1e-4);     // the layered composite of the real samples, to float rounding
@@ -518,6 +530,23 @@ TEST(DeepInput, OneSamplePerPixelRendersLikeTheFlatPass) {
   EXPECT_LE(worst, 1e-6);
   EXPECT_GT(fill_diff, 1e-2);  // the fill would have changed this frame: the comparison means something
   for (size_t i = 0; i < a.depth.size(); ++i) ASSERT_EQ(a.depth[i], b.depth[i]) << i;  // Z passes through
+}
+
+// A deep file as the depth of a flat image (bokeh compare reads a reference
+// with the input's depth): the front samples' Z.
+TEST(DeepInput, DeepFileServesAsADepthFile) {
+  DeepPixels px(W * H, {{0.5f, 0.5f, 0.5f, 1.0f, 7.0f}});
+  px[3] = {{0, 0, 0.8f, 1.0f, 6.0f}, {0.4f, 0, 0, 0.5f, 2.0f}};
+  std::string d = path("deep_as_depth.exr"), c = path("flat_colour.exr");
+  write_deep(d, W, H, px, false);
+  bt::write_exr(c, W, H, {"R", "G", "B"}, {plane(1, 0), plane(2, 0), plane(3, 0)});
+  ReadOptions o;
+  o.depth_file = d;
+  RenderPass rp = read_pass(c, o);
+  EXPECT_FALSE(rp.deep);
+  EXPECT_FLOAT_EQ(rp.depth[3], 2.0f);
+  EXPECT_FLOAT_EQ(rp.depth[4], 7.0f);
+  EXPECT_FLOAT_EQ(rp.rgba[4 * 3 + 1], 2.0f);
 }
 
 TEST(DeepInput, DepthFileAndInverseDepthAreRefused) {

@@ -422,8 +422,17 @@ RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
   {
     const std::vector<float>* dbuf;
     std::vector<float> own;
-    int nch;
-    if (din) {
+    int nch, index = dref->index;
+    if (din && dfi.parts[dref->part].deep) {
+      // a deep depth file (a reference measured against a deep input): its front samples' Z
+      ReadOptions dro;
+      dro.depth_channel = opt.depth_channel;
+      dro.keep_extra = false;
+      own = read_deep(*din, dfi, dref->part, opt.depth_file, dro).depth;
+      dbuf = &own;
+      nch = 1;
+      index = 0;
+    } else if (din) {
       own = read_part(*din, dfi, dref->part, opt.depth_file);
       dbuf = &own;
       nch = dfi.parts[dref->part].nchannels;
@@ -431,7 +440,7 @@ RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
       dbuf = &part_data(dref->part);
       nch = fi.parts[dref->part].nchannels;
     }
-    for (size_t i = 0; i < npix; ++i) rp.depth[i] = (*dbuf)[i * nch + dref->index];
+    for (size_t i = 0; i < npix; ++i) rp.depth[i] = (*dbuf)[i * nch + index];
   }
   if (opt.keep_extra) {
     for (auto& c : fi.chans) {

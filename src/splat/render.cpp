@@ -496,6 +496,20 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   P.nlayers = plan.count();
   st.layers = P.nlayers;
   st.layer_upper = plan.upper;
+  // deep input: a surface behind that falls in its front particle's layer
+  // (--layers 1, or layers merged) would be summed with it there, not hidden:
+  // composite it "over" into the front particle instead (the flat pass's pixel)
+  std::vector<float> deep_front;
+  if (deep)
+    for (size_t i = 0; i < n; ++i) {
+      if (!es.on[i] || plan.layer_of(R[i]) != plan.layer_of(es.secR[i])) continue;
+      if (deep_front.empty()) deep_front.assign(rgba, rgba + 4 * n);
+      const float t = 1.f - std::clamp(deep_front[4 * i + 3], 0.f, 1.f);
+      for (int k = 0; k < 4; ++k) deep_front[4 * i + k] += t * es.sec[4 * i + k];
+      es.on[i] = 0;
+      --st.behind;
+    }
+  if (!deep_front.empty()) rgba = deep_front.data();
   // pad by the largest footprint among the edge pixels, which are repeated outward
   int pad = 0;
   for (int x = 0; x < P.w; ++x) pad = std::max({pad, bk_footprint(R[x]), bk_footprint(R[(size_t)(P.h - 1) * P.w + x])});
