@@ -225,7 +225,7 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
                                 pass.deep ? &pass.deep_offset : nullptr);
   if (ds.invalid)
     log_warn(in_path + ": " + pass.depth_name + ": " + std::to_string(ds.invalid) +
-             " pixels with NaN, zero or negative depth; treated as at infinity");
+             (pass.deep ? " deep samples" : " pixels") + " with NaN, zero or negative depth; treated as at infinity");
 
   log_verbose(cam.describe());
   FrameInput fi;
