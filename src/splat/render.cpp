@@ -433,6 +433,9 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   P.w = in.width;
   P.h = in.height;
   const size_t n = (size_t)P.w * P.h;
+  // deep input: the surface behind is real, so no fill and no edge guesses
+  const bool deep = in.behind_rgba && in.behind_z;
+  if (deep) fill_hidden = snap_edges = false;
   P.L = lens.block(in.full_width, in.full_height);
   // optical centre in data-window pixel coordinates
   P.L[BK_L_CX] = 0.5f * in.full_width - in.offset_x;
@@ -511,6 +514,21 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
       rgba = guide = es.prim.data();
     }
   }
+  if (deep) {
+    // the surface behind takes the second grid, as the far parts of split pixels do
+    es.on.assign(n, 0);
+    es.sec.assign(4 * n, 0.f);
+    es.secR.assign(n, 0.f);
+    for (size_t i = 0; i < n; ++i) {
+      const float* c = in.behind_rgba + 4 * i;
+      if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f) continue;
+      if (!(std::isfinite(c[0]) && std::isfinite(c[1]) && std::isfinite(c[2]) && std::isfinite(c[3]))) continue;
+      es.on[i] = 1;
+      for (int k = 0; k < 4; ++k) es.sec[4 * i + k] = c[k];
+      es.secR[i] = (float)cam.radius_px(in.behind_z[i], in.full_width);
+      ++st.behind;
+    }
+  }
   // the layer plan sees the far parts of split pixels too
   std::vector<float> Rall(R);
   std::vector<unsigned char> vall(valid);
@@ -520,10 +538,29 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   P.nlayers = plan.count();
   st.layers = P.nlayers;
   st.layer_upper = plan.upper;
+  // deep input: a surface behind that falls in its front particle's layer
+  // (--layers 1, or layers merged) would be summed with it there, not hidden:
+  // composite it "over" into the front particle instead (the flat pass's pixel)
+  std::vector<float> deep_front;
+  if (deep)
+    for (size_t i = 0; i < n; ++i) {
+      if (!es.on[i] || plan.layer_of(R[i]) != plan.layer_of(es.secR[i])) continue;
+      if (deep_front.empty()) deep_front.assign(rgba, rgba + 4 * n);
+      const float t = 1.f - std::clamp(deep_front[4 * i + 3], 0.f, 1.f);
+      for (int k = 0; k < 4; ++k) deep_front[4 * i + k] += t * es.sec[4 * i + k];
+      es.on[i] = 0;
+      --st.behind;
+    }
+  if (!deep_front.empty()) rgba = deep_front.data();
   // pad by the largest footprint among the edge pixels, which are repeated outward
   int pad = 0;
   for (int x = 0; x < P.w; ++x) pad = std::max({pad, bk_footprint(R[x]), bk_footprint(R[(size_t)(P.h - 1) * P.w + x])});
   for (int y = 0; y < P.h; ++y) pad = std::max({pad, bk_footprint(R[(size_t)y * P.w]), bk_footprint(R[(size_t)y * P.w + P.w - 1])});
+  if (deep)  // and among the surfaces behind them
+    for (size_t i = 0; i < n; ++i) {
+      int x = (int)(i % P.w), y = (int)(i / P.w);
+      if (es.on[i] && (x == 0 || y == 0 || x == P.w - 1 || y == P.h - 1)) pad = std::max(pad, bk_footprint(es.secR[i]));
+    }
   P.pad = pad;
   P.pw = P.w + 2 * pad;
   P.ph = P.h + 2 * pad;
