@@ -588,17 +588,16 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
 }
 
 // The largest footprint per particle row of the grids, and overall.
-void grid_reach(Particles& P) {
-  const size_t np = (size_t)P.pw * P.ph;
+void grid_reach(Particles& P, int threads) {
   P.rowmax.assign((size_t)P.ph * P.ngrids, 0);
+  parallel_for(P.ph * P.ngrids, threads, [&](int row, int) {  // row = grid * ph + gy
+    int m = 0;
+    for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
+      if (P.nrm[p] != 0.f) m = std::max(m, bk_footprint(P.geo[4 * p]));
+    P.rowmax[row] = m;
+  });
   P.rmax = 0;
-  for (size_t p = 0; p < np * P.ngrids; ++p) {
-    if (P.nrm[p] == 0.f) continue;
-    int y = (int)(p / P.pw);  // grid * ph + row
-    int fp = bk_footprint(P.geo[4 * p]);
-    P.rowmax[y] = std::max(P.rowmax[y], fp);
-    P.rmax = std::max(P.rmax, fp);
-  }
+  for (int m : P.rowmax) P.rmax = std::max(P.rmax, m);
 }
 
 int floordiv(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
@@ -621,9 +620,15 @@ double particle_energy(const float* c) { return std::max(0.0, (double)c[0] + c[1
 
 void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
   const size_t np = (size_t)P.pw * P.ph, nall = np * P.ngrids;
+  const int nrows_all = P.ph * P.ngrids;
+  std::vector<std::vector<float>> minr(threads, std::vector<float>(P.nlayers, INFINITY));
+  parallel_for(nrows_all, threads, [&](int row, int worker) {
+    for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
+      if (P.nrm[p] != 0.f) minr[worker][P.lay[p]] = std::min(minr[worker][P.lay[p]], std::fabs(P.geo[4 * p]));
+  });
   std::vector<float> minR(P.nlayers, INFINITY);
-  for (size_t p = 0; p < nall; ++p)
-    if (P.nrm[p] != 0.f) minR[P.lay[p]] = std::min(minR[P.lay[p]], std::fabs(P.geo[4 * p]));
+  for (auto& m : minr)
+    for (int l = 0; l < P.nlayers; ++l) minR[l] = std::min(minR[l], m[l]);
   std::vector<int> lev(P.nlayers, 0);
   if (detail > 0.f)
     for (int l = 0; l < P.nlayers; ++l) {
@@ -640,25 +645,31 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
     if (std::find(lev.begin(), lev.end(), v) == lev.end()) continue;
     const int B = 1 << v;
     const int nbx = (P.pw + B - 1) / B, nby = (P.ph + B - 1) / B;
-    std::vector<double> E((size_t)nbx * nby, 0.0);  // block energy, all layers, on the padded grid
-    for (int g = 0; g < P.ngrids; ++g)
-      for (int gy = 0; gy < P.ph; ++gy)
-        for (int gx = 0; gx < P.pw; ++gx) {
-          size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
-          if (P.nrm[p] != 0.f) E[(size_t)(gy / B) * nbx + gx / B] += particle_energy(&P.col[4 * p]);
-        }
-    for (int g = 0; g < P.ngrids; ++g)
-      for (int gy = 0; gy < P.ph; ++gy)
-        for (int gx = 0; gx < P.pw; ++gx) {
-          size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
-          if (P.nrm[p] == 0.f || lev[P.lay[p]] != v) continue;
-          double e = particle_energy(&P.col[4 * p]);
-          double rest = (E[(size_t)(gy / B) * nbx + gx / B] - e) / (B * B - 1);
-          if (e > 0.0 && e > kHighlight * rest) {
-            keep[p] = 1;
-            has_hi[P.lay[p]] = 1;
+    std::vector<std::vector<unsigned char>> hi_rows(threads, std::vector<unsigned char>(P.nlayers, 0));
+    parallel_for(nby, threads, [&](int by, int worker) {
+      std::vector<double> E(nbx, 0.0);  // block energy, all layers, on the padded grid
+      const int y0 = by * B, y1 = std::min(P.ph, y0 + B);
+      for (int g = 0; g < P.ngrids; ++g)
+        for (int gy = y0; gy < y1; ++gy)
+          for (int gx = 0; gx < P.pw; ++gx) {
+            size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
+            if (P.nrm[p] != 0.f) E[gx / B] += particle_energy(&P.col[4 * p]);
           }
-        }
+      for (int g = 0; g < P.ngrids; ++g)
+        for (int gy = y0; gy < y1; ++gy)
+          for (int gx = 0; gx < P.pw; ++gx) {
+            size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
+            if (P.nrm[p] == 0.f || lev[P.lay[p]] != v) continue;
+            double e = particle_energy(&P.col[4 * p]);
+            double rest = (E[gx / B] - e) / (B * B - 1);
+            if (e > 0.0 && e > kHighlight * rest) {
+              keep[p] = 1;
+              hi_rows[worker][P.lay[p]] = 1;
+            }
+          }
+    });
+    for (auto& h : hi_rows)
+      for (int l = 0; l < P.nlayers; ++l) has_hi[l] |= h[l];
   }
   P.lmeta.assign((size_t)BK_LM_SIZE * P.nlayers, 0);
   std::vector<int> slot(P.nlayers, -1), fslot(P.nlayers, -1);
@@ -791,17 +802,21 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
     P.levels.push_back(std::move(Lv));
   }
   // the full-resolution grids keep the level-0 layers and the highlights, by slot
-  for (size_t p = 0; p < nall; ++p) {
-    int l = P.lay[p];
-    if (lev[l] != 0 && !keep[p]) {
-      P.nrm[p] = 0.f;
-      P.lay[p] = 0;
-    } else {
-      P.lay[p] = fslot[l];
-      st.lod_highlights += lev[l] != 0;
+  std::vector<long> kept(threads, 0);
+  parallel_for(nrows_all, threads, [&](int row, int worker) {
+    for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p) {
+      int l = P.lay[p];
+      if (lev[l] != 0 && !keep[p]) {
+        P.nrm[p] = 0.f;
+        P.lay[p] = 0;
+      } else {
+        P.lay[p] = fslot[l];
+        kept[worker] += lev[l] != 0 && P.nrm[p] != 0.f;
+      }
     }
-  }
-  grid_reach(P);
+  });
+  for (long k : kept) st.lod_highlights += k;
+  grid_reach(P, threads);
 }
 
 constexpr int kStripe = 32;
