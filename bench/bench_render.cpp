@@ -4,7 +4,7 @@
 //
 //   bench_render [--width 1920] [--height 1080] [--radii 8,16,32,64]
 //                [--paths opencl,cpu] [--modes fast,span,exact] [--detail 8]
-//                [--reps 3] [--csv bench_render.csv] [--lens vintage]
+//                [--reps 3] [--csv bench_render.csv] [--lens vintage|LENS.json]
 //                [--frame ramp|constant] [--layers 16]
 //
 // Modes: fast = levels of detail (--detail PX, the CLI default), span = every
@@ -262,7 +262,9 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  Lens lens = preset(lens_name);
+  // a preset name, or a lens file (ends in .json)
+  Lens lens = lens_name.size() > 5 && lens_name.substr(lens_name.size() - 5) == ".json" ? load_lens(lens_name)
+                                                                                     : preset(lens_name);
   char host[256] = {0};
   gethostname(host, sizeof host - 1);
   const std::string cpu = cpu_model();

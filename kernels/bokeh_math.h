@@ -30,6 +30,7 @@
 #define bk_floor floor
 #define bk_cos cos
 #define bk_sin sin
+#define bk_asin asin
 #define bk_fmin fmin
 #define bk_fmax fmax
 #else
@@ -44,6 +45,7 @@
 #define bk_floor std::floor
 #define bk_cos std::cos
 #define bk_sin std::sin
+#define bk_asin std::asin
 #define bk_fmin std::fmin
 #define bk_fmax std::fmax
 #endif
@@ -102,7 +104,10 @@
  * sprites take (a sub-polygon through the blade corners whose deviation from
  * the outline stays below 0.05 px at the class's largest radius) */
 #define BK_L_OSTRIDE (BK_L_RNEAR + BK_RING_CLASSES * BK_R_SIZE)
-#define BK_L_SIZE (BK_L_OSTRIDE + BK_RING_CLASSES)
+/* per ring class, the area of the (sub-)polygon that class walks, unit
+ * aperture (pi for a circle): the span path's normalisation */
+#define BK_L_OAREA (BK_L_OSTRIDE + BK_RING_CLASSES)
+#define BK_L_SIZE (BK_L_OAREA + BK_RING_CLASSES)
 /* class c holds at most bk_ring_class_max(c) rings, for |R| < bk_ring_class_top(c) */
 #define BK_RING_CLASS_OF(aR) ((aR) < 6.0f ? 0 : ((aR) < 12.0f ? 1 : ((aR) < 24.0f ? 2 : 3)))
 

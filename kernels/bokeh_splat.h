@@ -84,14 +84,11 @@ BK_FN void bk_composite(const float* acc, int nlayers, float* out) {
  *   direct: every pixel's weight from bk_pixel_weight (exact; sprites below
  *           `span_radius`, and all of them on the exact path);
  *   spans:  the outline as a convex polygon, the profile as nested flat rings
- *           (Lens block BK_L_OUT / BK_L_R*); each ring cuts each sub-row in a
- *           span whose two ends get fractional coverage, four writes per span.
- *           Cost O(R * rings) instead of O(R^2).
+ *           (Lens block BK_L_OUT / BK_L_R*); each ring, integrated exactly
+ *           over each pixel row, gives the row one span whose two ends get
+ *           fractional coverage, four writes per span.  Cost O(R * rings)
+ *           instead of O(R^2); normalisation O(1) (bk_span_area).
  * -------------------------------------------------------------------------*/
-
-/* sub-rows per pixel row: more for small sprites, whose outline spans few
- * rows; one for sprites of 8 px and more (exact coverage along x only) */
-#define BK_SUBROWS_OF(aR) ((aR) < 3.0f ? 4 : ((aR) < 8.0f ? 2 : 1))
 
 /* Adds value v over the continuous span [a, b] of a difference row (pixel i
  * covers [i - 0.5, i + 0.5]); coverage at the two ends is fractional. */
@@ -123,53 +120,83 @@ BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, const fl
   d2[4] += w3 * c[0]; d2[5] += w3 * c[1]; d2[6] += w3 * c[2]; d2[7] += w3 * c[3];
 }
 
-/* x where a horizontal line y meets a monotone chain (vertices top to bottom,
- * y non-decreasing, n of them, cs the slopes dx/dy); *i only moves down. */
-BK_FN float bk_chain_x(const float* cx, const float* cy, const float* cs, int n, int* i, float y) {
-  while (*i < n - 2 && cy[*i + 1] < y) ++*i;
-  return cx[*i] + (y - cy[*i]) * cs[*i];
+/* Integral over [ya, yb] of x(y) along a monotone chain (vertices top to
+ * bottom, y non-decreasing, n of them, cs the slopes dx/dy), for
+ * cy[0] <= ya <= yb <= cy[n - 1]; *i (the segment holding ya) only moves
+ * down, so a sprite's rows walk each chain once. */
+BK_FN float bk_chain_int(const float* cx, const float* cy, const float* cs, int n, int* i, float ya, float yb) {
+  while (*i < n - 2 && cy[*i + 1] <= ya) ++*i;
+  float acc = 0.0f, y = ya;
+  for (int j = *i;; ++j) {
+    float ye = (j < n - 2 && cy[j + 1] < yb) ? cy[j + 1] : yb;
+    acc += (ye - y) * (cx[j] + (0.5f * (y + ye) - cy[j]) * cs[j]);
+    if (ye >= yb) break;
+    y = ye;
+  }
+  return acc;
 }
+
+/* Antiderivative of sqrt(a - b y^2) (a, b > 0), for |y| <= sqrt(a / b). */
+BK_FN float bk_sqrt_int(float a, float b, float y) {
+  float sb = bk_sqrt(b);
+  float t = y * sb / bk_sqrt(a);
+  t = t < -1.0f ? -1.0f : (t > 1.0f ? 1.0f : t);
+  float r = a - b * y * y;
+  return 0.5f * (y * bk_sqrt(r > 0.0f ? r : 0.0f) + a / sb * bk_asin(t));
+}
+
+/* sub-rows per pixel row: small sprites, whose outline spans few rows, are
+ * integrated over 4 (below 3 px) or 2 (below 8 px) bands per row, each with
+ * its own span, so the outline's slope inside a row still shows */
+#define BK_SUBROWS_OF(aR) ((aR) < 3.0f ? 4 : ((aR) < 8.0f ? 2 : 1))
 
 /* Span path for one sprite.  Emits sprite rows dy in [dy0, dy1] (image rows
  * down, relative to the sprite's row) into D (D points at row dy0; rows
  * `rstride` floats apart), the sprite centre at output column cx and oy rows
  * below its row (oy = 0 on the pixel grid; coarse levels place merged
  * particles in between), colour c (already scaled by the particle's
- * normalisation).  write = 0 only sums.  Returns the sum of the emitted
- * weights before clipping to the frame (the sprite's total when all rows are
- * emitted). */
-BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, float ey,
-                           int dy0, int dy1, BK_GLOBAL float* D, int rstride, int width, float cx,
-                           float oy, const float* c, int write) {
+ * normalisation).
+ *
+ * Each ring's outline is integrated exactly over each pixel row (or
+ * sub-row): it gets one span whose value is the ring's covered height there
+ * and whose ends are the outline's mean x over it, so the row carries exactly
+ * the ring's area inside it and a sprite's weights sum to the analytic area
+ * of its ring staircase (bk_span_area): its normalisation is O(1). */
+BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, float ey,
+                          int dy0, int dy1, BK_GLOBAL float* D, int rstride, int width, float cx,
+                          float oy, const float* c) {
   float aRc = bk_fabs(R);
   BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR) + BK_RING_CLASS_OF(aRc) * BK_R_SIZE;
   int K = (int)rg[BK_R_COUNT];
-  float total = 0.0f;
+  int M = (int)L[BK_L_NOUT];
   const int nsub = BK_SUBROWS_OF(aRc);
   const float hsub = 1.0f / (float)nsub;
-  int M = (int)L[BK_L_NOUT];
   if (M == 0) {
     /* a circular aperture: the squeezed sprite is an ellipse, d^T Q d <= (rho R)^2
-     * with Q = I + (1/s^2 - 1) e e^T (d in camera coordinates) */
+     * with Q = I + (1/s^2 - 1) e e^T (d in camera coordinates): across a row
+     * at camera height y, x = (-q12 y -+ sqrt(q11 rr^2 - det y^2)) / q11 */
     float beta = 1.0f / (s * s) - 1.0f;
     float q11 = 1.0f + beta * ex * ex, q12 = beta * ex * ey, q22 = 1.0f + beta * ey * ey;
-    float iq11 = 1.0f / q11;
+    float iq11 = 1.0f / q11, det = q11 * q22 - q12 * q12;
     for (int k = 0; k < K; ++k) {
-      float rr = rg[BK_R_RHO + k] * R, amp = rg[BK_R_AMP + k] * hsub;
+      float rr = rg[BK_R_RHO + k] * R, amp = rg[BK_R_AMP + k];
       if (amp == 0.0f) continue;
-      for (int dy = dy0; dy <= dy1; ++dy) {
+      float a = q11 * rr * rr, Y = bk_sqrt(a / det);
+      for (int dy = dy0; dy <= dy1; ++dy)
         for (int sr = 0; sr < nsub; ++sr) {
-          float yc = -(((float)dy - oy) - 0.5f + ((float)sr + 0.5f) * hsub); /* camera y */
-          float disc = q12 * q12 * yc * yc - q11 * (q22 * yc * yc - rr * rr);
-          if (disc <= 0.0f) continue;
-          float sq = bk_sqrt(disc);
-          float xl = (-q12 * yc - sq) * iq11, xr = (-q12 * yc + sq) * iq11;
-          total += (xr - xl) * amp;
-          if (write) bk_span_add(D + (dy - dy0) * rstride, width, cx + xl, cx + xr, c, amp);
+          /* the sub-row's camera-y band, clipped to the ellipse */
+          float yt = -(((float)dy - oy) - 0.5f + (float)sr * hsub), yb = yt - hsub;
+          float y1 = yt < Y ? yt : Y, y0 = yb > -Y ? yb : -Y;
+          float h = y1 - y0;
+          if (!(h > 0.0f)) continue;
+          float mid = -q12 * 0.5f * (y1 + y0);                                 /* mean of -q12 y */
+          float hw = (bk_sqrt_int(a, det, y1) - bk_sqrt_int(a, det, y0)) / h; /* mean sqrt */
+          if (!(hw > 0.0f)) continue;
+          bk_span_add(D + (dy - dy0) * rstride, width, cx + (mid - hw) * iq11, cx + (mid + hw) * iq11, c,
+                      amp * h);
         }
-      }
     }
-    return total;
+    return;
   }
   float px[BK_MAX_OUTLINE], py[BK_MAX_OUTLINE];
   int t = 0, b = 0;
@@ -212,32 +239,43 @@ BK_FN float bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, 
   as[na - 1] = bs[nb - 1] = 0.0f;
   float ytop = py[t], ybot = py[b];
   for (int k = 0; k < K; ++k) {
-    float rho = rg[BK_R_RHO + k], amp = rg[BK_R_AMP + k] * hsub;
+    float rho = rg[BK_R_RHO + k], amp = rg[BK_R_AMP + k];
     if (amp == 0.0f) continue;
     float inv = 1.0f / rho;
     int ia = 0, ib = 0;
-    for (int dy = dy0; dy <= dy1; ++dy) {
+    for (int dy = dy0; dy <= dy1; ++dy)
       for (int sr = 0; sr < nsub; ++sr) {
-        float y = (((float)dy - oy) - 0.5f + ((float)sr + 0.5f) * hsub) * inv;
-        if (y < ytop || y > ybot) continue;
-        float xa = bk_chain_x(ax, ay, as, na, &ia, y) * rho;
-        float xb = bk_chain_x(bx, by, bs, nb, &ib, y) * rho;
+        /* the sub-row's band in unit-outline y (image y down), clipped to the outline */
+        float y0 = (((float)dy - oy) - 0.5f + (float)sr * hsub) * inv, y1 = y0 + hsub * inv;
+        if (y0 < ytop) y0 = ytop;
+        if (y1 > ybot) y1 = ybot;
+        if (!(y1 > y0)) continue;
+        float ih = 1.0f / (y1 - y0);
+        float xa = bk_chain_int(ax, ay, as, na, &ia, y0, y1) * ih * rho;
+        float xb = bk_chain_int(bx, by, bs, nb, &ib, y0, y1) * ih * rho;
         float xl = xa < xb ? xa : xb, xr = xa < xb ? xb : xa;
-        total += (xr - xl) * amp;
-        if (write) bk_span_add(D + (dy - dy0) * rstride, width, cx + xl, cx + xr, c, amp);
+        bk_span_add(D + (dy - dy0) * rstride, width, cx + xl, cx + xr, c, amp * (y1 - y0) * rho);
       }
-    }
   }
-  return total;
+}
+
+/* The sum of a span-path sprite's weights: its ring staircase's area,
+ * sum_k amp_k rho_k^2 * (the outline's area at this radius class) * R^2 s. */
+BK_FN float bk_span_area(BK_CONST const float* L, float R, float s) {
+  float aR = bk_fabs(R);
+  int cls = BK_RING_CLASS_OF(aR);
+  BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR) + cls * BK_R_SIZE;
+  int K = (int)rg[BK_R_COUNT];
+  float acc = 0.0f;
+  for (int k = 0; k < K; ++k) acc += rg[BK_R_AMP + k] * rg[BK_R_RHO + k] * rg[BK_R_RHO + k];
+  return acc * L[BK_L_OAREA + cls] * R * R * s;
 }
 
 /* Normalisation of one particle for the path it takes. */
 BK_FN float bk_particle_norm2(BK_CONST const float* L, float R, float s, float ex, float ey,
                               float span_radius) {
   if (bk_fabs(R) >= span_radius) {
-    int h = bk_footprint(R);
-    float c[4] = {0.0f, 0.0f, 0.0f, 0.0f};
-    float sum = bk_span_sprite(L, R, s, ex, ey, -h, h, 0, 0, 0, 0.0f, 0.0f, c, 0);
+    float sum = bk_span_area(L, R, s);
     return sum > 1.0e-12f ? 1.0f / sum : -1.0f;
   }
   return bk_particle_norm(L, R, s, ex, ey);
@@ -340,7 +378,7 @@ BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK
       BK_GLOBAL float* Dl = D + lay[p] * lstride + (r + roff + dy0 - y0) * rstride;
       float c[4] = {col[4 * p] * n, col[4 * p + 1] * n, col[4 * p + 2] * n, col[4 * p + 3] * n};
       bk_span_sprite(L, R, geo[4 * p + 1], geo[4 * p + 2], geo[4 * p + 3], dy0, dy1, Dl, rstride, width, cx,
-                     pos[2 * p + 1], c, 1);
+                     pos[2 * p + 1], c);
     }
   }
   for (int l = 0; l < nslots; ++l)
@@ -355,17 +393,13 @@ BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK
     }
 }
 
-/* Normalisation of coarse-level particles [first, first + count) (their
- * sprites sit off the pixel grid by pos). */
-BK_FN void bk_norm_list(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_GLOBAL const float* pos,
-                        BK_GLOBAL float* nrm, int first, int count) {
+/* Normalisation of coarse-level particles [first, first + count) (span
+ * path: the staircase area, wherever the sprite sits). */
+BK_FN void bk_norm_list(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_GLOBAL float* nrm, int first,
+                        int count) {
   for (int i = first; i < first + count; ++i) {
     if (nrm[i] == 0.0f) continue;
-    float R = geo[4 * i];
-    int h = bk_footprint(R);
-    float c[4] = {0.0f, 0.0f, 0.0f, 0.0f};
-    float sum = bk_span_sprite(L, R, geo[4 * i + 1], geo[4 * i + 2], geo[4 * i + 3], -h, h, 0, 0, 0,
-                               pos[2 * i], pos[2 * i + 1], c, 0);
+    float sum = bk_span_area(L, geo[4 * i], geo[4 * i + 1]);
     nrm[i] = sum > 1.0e-12f ? 1.0f / sum : 0.0f;
   }
 }
@@ -423,7 +457,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       float s = geo[4 * p + 1], ex = geo[4 * p + 2], ey = geo[4 * p + 3];
       if (bk_fabs(R) >= span_radius) {
         for (int k = 0; k < 4; ++k) c[k] *= n;
-        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, (float)cx, 0.0f, c, 1);
+        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, (float)cx, 0.0f, c);
         continue;
       }
       int xa = cx - h < 0 ? 0 : cx - h, xb = cx + h > width - 1 ? width - 1 : cx + h;

@@ -13,11 +13,10 @@ __kernel void bk_norm(__constant const float* L, __global const float* geo,
 }
 
 /* Normalisation of coarse-level particles, BK_NORM_RUN per work-item. */
-__kernel void bk_norm_lod(__constant const float* L, __global const float* geo, __global const float* pos,
-                          __global float* nrm, int n) {
+__kernel void bk_norm_lod(__constant const float* L, __global const float* geo, __global float* nrm, int n) {
   int first = get_global_id(0) * BK_NORM_RUN;
   if (first >= n) return;
-  bk_norm_list(L, geo, pos, nrm, first, n - first < BK_NORM_RUN ? n - first : BK_NORM_RUN);
+  bk_norm_list(L, geo, nrm, first, n - first < BK_NORM_RUN ? n - first : BK_NORM_RUN);
 }
 
 /* One work-item per stripe of a coarse level, stripes first_stripe + id;

@@ -69,11 +69,13 @@ Lens test_lens(const Profile& far, const Profile& near, int blades, float k) {
 
 // An isolated point light renders as profile x diaphragm x squeeze, on both
 // sprite paths.  The exact path box-filters the outline with a linear edge
-// ramp, the span path with two sub-rows and exact coverage along x, so pixels
-// cut by the outline differ from the exact pixel integral; that error lives in
-// a one-pixel rim whose share of the energy shrinks like 1/R.  The span path
+// ramp, the span path integrates each row (sub-row below 8 px) exactly in y
+// and puts it in one span at the outline's mean x, so pixels cut by the
+// outline differ from the exact pixel integral; that error lives in a
+// one-pixel rim whose share of the energy shrinks like 1/R.  The span path
 // also steps the profile in rings of at most 2% of its peak.  Tolerance on
-// the relative L1 error: 0.06 + 0.5 / R.
+// the relative L1 error: 0.06 + 0.5 / R (span path measured 0.011-0.069,
+// printed per case).
 // Energy is kept by construction to float rounding: 1e-3 is asked, 1e-5 seen.
 TEST(PointLight, MatchesAnalyticSpriteAndKeepsEnergy) {
   const int w = 160, h = 120;
@@ -103,6 +105,8 @@ TEST(PointLight, MatchesAnalyticSpriteAndKeepsEnergy) {
         tot += 100.0 * E[p];
       }
       double rel = l1 / tot, tol = 0.06 + 0.5 / std::fabs(c.R);
+      std::printf("[sprite] %s lens %zu R %5.1f: relative L1 %.4f (tolerance %.4f)\n", exact ? "exact" : "span ", li,
+                  c.R, rel, tol);
       EXPECT_LT(rel, tol) << (exact ? "exact" : "span") << " path, lens " << li << " R " << c.R << " at " << c.x
                           << "," << c.y;
       EXPECT_NEAR(sum_channel(img, 0), 100.0, 0.1) << "energy, lens " << li << " R " << c.R;

@@ -233,6 +233,20 @@ std::vector<float> Lens::block(int width, int height) const {
         best = st;
       }
       L[BK_L_OSTRIDE + c] = (float)best;
+      // the area of the sub-polygon (shoelace), pi for the ellipse path
+      double A = 0;
+      if (M == 0) {
+        A = M_PI;
+      } else {
+        int m = M / best;
+        for (int i = 0; i < m; ++i) {
+          int j = (i + 1) % m;
+          A += 0.5 * ((double)L[BK_L_OUT + 2 * best * i] * L[BK_L_OUT + 2 * best * j + 1] -
+                      (double)L[BK_L_OUT + 2 * best * j] * L[BK_L_OUT + 2 * best * i + 1]);
+        }
+        A = std::fabs(A);
+      }
+      L[BK_L_OAREA + c] = (float)A;
     }
   }
   const int class_max[BK_RING_CLASSES] = {3, 6, 10, 16};

@@ -833,7 +833,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
     const int m = (int)Lv.nrm.size();
     parallel_for((m + 1023) / 1024, threads, [&](int chunk, int) {
       int first = chunk * 1024;
-      bk_norm_list(P.L.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), first, std::min(1024, m - first));
+      bk_norm_list(P.L.data(), Lv.geo.data(), Lv.nrm.data(), first, std::min(1024, m - first));
     });
   }
   double t1 = now_ms();
@@ -938,9 +938,8 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
     int m = (int)Lv.nrm.size();
     set_arg(knl, 0, sizeof(cl_mem), bL.ptr());
     set_arg(knl, 1, sizeof(cl_mem), b.geo.ptr());
-    set_arg(knl, 2, sizeof(cl_mem), b.pos.ptr());
-    set_arg(knl, 3, sizeof(cl_mem), b.nrm.ptr());
-    set_arg(knl, 4, sizeof(int), &m);
+    set_arg(knl, 2, sizeof(cl_mem), b.nrm.ptr());
+    set_arg(knl, 3, sizeof(int), &m);
     run_norm(rt, knl, (size_t)m);
     BK_CL(clFinish(rt.queue()));  // the kernel's arguments change for the next level
   }
