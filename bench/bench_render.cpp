@@ -273,6 +273,7 @@ int main(int argc, char** argv) {
   std::printf("machine: %s, %ld cores, host %s\n", cpu.c_str(), sysconf(_SC_NPROCESSORS_ONLN), host);
   std::printf("%-7s %-6s %5s %10s %10s %10s %8s %8s %6s %8s %8s %8s %7s  %s\n", "path", "mode", "R_max", "median_ms",
               "min_ms", "max_ms", "Mpix/s", "peak_MB", "layers", "prep_ms", "norm_ms", "splat_ms", "x_floor", "device");
+  std::printf("(splat_ms: coarse levels + full-resolution stripes and composite)\n");
   std::ofstream out(csv);
   out << "frame,lens,path,mode,detail,r_max,width,height,median_ms,min_ms,max_ms,mpix_per_s,peak_mb,layers,prep_ms,"
          "norm_ms,splat_ms,floor_ms,x_floor,cpu,device\n";
@@ -305,9 +306,9 @@ int main(int argc, char** argv) {
           continue;
         }
         double mpix = (double)w * h / 1e6 / (r.median_ms / 1000.0);
-        std::printf("%-7s %-6s %5.0f %10.1f %10.1f %10.1f %8.2f %8.0f %6d %8.1f %8.1f %8.1f %7.0f  %s\n", p.c_str(),
-                    m.c_str(), rmax, r.median_ms, r.min_ms, r.max_ms, mpix, r.peak_mb, r.layers, r.prep_ms, r.norm_ms,
-                    r.gather_ms, r.median_ms / fl.median_ms, r.path);
+        std::printf("%-7s %-6s %5.0f %10.1f %10.1f %10.1f %8.2f %8.0f %6d %8.1f %8.1f %8.1f %7.0f  %s (coarse %.1f ms)\n",
+                    p.c_str(), m.c_str(), rmax, r.median_ms, r.min_ms, r.max_ms, mpix, r.peak_mb, r.layers, r.prep_ms,
+                    r.norm_ms, r.gather_ms, r.median_ms / fl.median_ms, r.path, r.lod_ms);
         std::fflush(stdout);
         out << frame << "," << lens_name << "," << p << "," << m << "," << d << "," << rmax << "," << w << "," << h
             << "," << r.median_ms << "," << r.min_ms << "," << r.max_ms << "," << mpix << "," << r.peak_mb << ","

@@ -182,6 +182,8 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
       float rr = rg[BK_R_RHO + k] * R, amp = rg[BK_R_AMP + k];
       if (amp == 0.0f) continue;
       float a = q11 * rr * rr, Y = bk_sqrt(a / det);
+      /* consecutive bands share a boundary: the antiderivative there is kept */
+      float ylast = 3.0e38f, Flast = 0.0f;
       for (int dy = dy0; dy <= dy1; ++dy)
         for (int sr = 0; sr < nsub; ++sr) {
           /* the sub-row's camera-y band, clipped to the ellipse */
@@ -189,8 +191,12 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
           float y1 = yt < Y ? yt : Y, y0 = yb > -Y ? yb : -Y;
           float h = y1 - y0;
           if (!(h > 0.0f)) continue;
-          float mid = -q12 * 0.5f * (y1 + y0);                                 /* mean of -q12 y */
-          float hw = (bk_sqrt_int(a, det, y1) - bk_sqrt_int(a, det, y0)) / h; /* mean sqrt */
+          float mid = -q12 * 0.5f * (y1 + y0); /* mean of -q12 y */
+          float F1 = y1 == ylast ? Flast : bk_sqrt_int(a, det, y1);
+          float F0 = bk_sqrt_int(a, det, y0);
+          ylast = y0;
+          Flast = F0;
+          float hw = (F1 - F0) / h; /* mean sqrt */
           if (!(hw > 0.0f)) continue;
           bk_span_add(D + (dy - dy0) * rstride, width, cx + (mid - hw) * iq11, cx + (mid + hw) * iq11, c,
                       amp * h);
@@ -322,19 +328,35 @@ BK_FN void bk_norm_run(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_G
 #define BK_LM_W 2
 #define BK_LM_H 3
 #define BK_LM_FULL 4
-#define BK_LM_SIZE 5
+#define BK_LM_FLAGS 5 /* offset of its row flags (1: the row holds something) */
+#define BK_LM_SIZE 6
 
-/* Layer colour and coverage of a coarse layer at full-resolution pixel (x, y). */
-BK_FN void bk_lod_fetch(BK_GLOBAL const float* lod, BK_GLOBAL const int* m, int x, int y, float* o) {
+/* A coarse layer's read-back for one full-resolution row y: the two level
+ * rows it interpolates (offsets into lod) and the weight of the lower one;
+ * returns 0 when both rows are empty (nothing to fetch on this row). */
+BK_FN int bk_lod_row(BK_GLOBAL const int* m, BK_GLOBAL const int* flags, int y, int* ra, int* rb, float* ty) {
   int v = m[BK_LM_LEVEL], lw = m[BK_LM_W], lh = m[BK_LM_H];
-  float f = 1.0f / (float)(1 << v);
-  float u = ((float)x + 0.5f) * f + 0.5f, w = ((float)y + 0.5f) * f + 0.5f; /* level coords, margin 1 */
-  int x0 = (int)bk_floor(u), y0 = (int)bk_floor(w);
-  float tx = u - (float)x0, ty = w - (float)y0;
-  x0 = x0 < 0 ? 0 : (x0 > lw - 2 ? lw - 2 : x0);
+  float w = ((float)y + 0.5f) / (float)(1 << v) + 0.5f; /* level coords, margin 1 */
+  int y0 = (int)bk_floor(w);
+  *ty = w - (float)y0;
   y0 = y0 < 0 ? 0 : (y0 > lh - 2 ? lh - 2 : y0);
-  BK_GLOBAL const float* a = lod + m[BK_LM_INDEX] + 4 * (y0 * lw + x0);
-  BK_GLOBAL const float* b = a + 4 * lw;
+  BK_GLOBAL const int* f = flags + m[BK_LM_FLAGS];
+  *ra = m[BK_LM_INDEX] + 4 * y0 * lw;
+  *rb = *ra + 4 * lw;
+  return f[y0] | f[y0 + 1];
+}
+
+/* Layer colour and coverage of a coarse layer at full-resolution column x of
+ * the row prepared by bk_lod_row. */
+BK_FN void bk_lod_fetch(BK_GLOBAL const float* lod, BK_GLOBAL const int* m, int ra, int rb, float ty, int x,
+                        float* o) {
+  int v = m[BK_LM_LEVEL], lw = m[BK_LM_W];
+  float u = ((float)x + 0.5f) / (float)(1 << v) + 0.5f;
+  int x0 = (int)bk_floor(u);
+  float tx = u - (float)x0;
+  x0 = x0 < 0 ? 0 : (x0 > lw - 2 ? lw - 2 : x0);
+  BK_GLOBAL const float* a = lod + ra + 4 * x0;
+  BK_GLOBAL const float* b = lod + rb + 4 * x0;
   for (int k = 0; k < 4; ++k) {
     float top = a[k] + (a[4 + k] - a[k]) * tx;
     float bot = b[k] + (b[4 + k] - b[k]) * tx;
@@ -349,12 +371,13 @@ BK_FN void bk_lod_fetch(BK_GLOBAL const float* lod, BK_GLOBAL const int* m, int 
  * row; rowmax[r] is the row's largest footprint, rmax the largest overall.
  * Writes each of the nslots layers' colour and coverage (prefix sums, times
  * `scale` = 4^-v, so per full-resolution pixel) to out + slot * width *
- * height * 4.  D: nslots * sh * (width + 1) * 4 floats of scratch. */
+ * height * 4, and per row whether it holds anything to flags[slot * height
+ * + row].  D: nslots * sh * (width + 1) * 4 floats of scratch. */
 BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLOBAL const float* geo,
                          BK_GLOBAL const float* pos, BK_GLOBAL const float* nrm, BK_GLOBAL const int* lay,
                          BK_GLOBAL const int* rowstart, BK_GLOBAL const int* rowmax, int nrows, int roff,
                          int width, int height, int nslots, int rmax, float scale, int y0, int sh,
-                         BK_GLOBAL float* D, BK_GLOBAL float* out) {
+                         BK_GLOBAL float* D, BK_GLOBAL float* out, BK_GLOBAL int* flags) {
   if (y0 + sh > height) sh = height - y0;
   const int rstride = 4 * (width + 1);
   const int lstride = sh * rstride;
@@ -386,10 +409,13 @@ BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK
       BK_GLOBAL const float* d = D + l * lstride + rr * rstride;
       BK_GLOBAL float* o = out + 4 * ((size_t)l * width * height + (size_t)(y0 + rr) * width);
       float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, a3 = 0.0f;
+      int any = 0;
       for (int x = 0; x < width; ++x) {
         a0 += d[4 * x]; a1 += d[4 * x + 1]; a2 += d[4 * x + 2]; a3 += d[4 * x + 3];
         o[4 * x] = a0 * scale; o[4 * x + 1] = a1 * scale; o[4 * x + 2] = a2 * scale; o[4 * x + 3] = a3 * scale;
+        any |= (d[4 * x] != 0.0f) | (d[4 * x + 1] != 0.0f) | (d[4 * x + 2] != 0.0f) | (d[4 * x + 3] != 0.0f);
       }
+      flags[l * height + y0 + rr] = any;
     }
 }
 
@@ -415,7 +441,8 @@ BK_FN void bk_norm_list(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_
 BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLOBAL const float* geo,
                      BK_GLOBAL const float* nrm, BK_GLOBAL const int* lay, BK_GLOBAL const int* rowmax,
                      int pw, int ph, int pad, int ngrids, int width, int height, int nslots, int nlayers,
-                     int ncoarse, BK_GLOBAL const int* lmeta, BK_GLOBAL const float* lod, int rmax, float span_radius, int y0,
+                     int ncoarse, BK_GLOBAL const int* lmeta, BK_GLOBAL const float* lod,
+                     BK_GLOBAL const int* lodflags, int rmax, float span_radius, int y0,
                      int sh, BK_GLOBAL float* D, BK_GLOBAL float* out) {
   if (y0 + sh > height) sh = height - y0;
   const int rstride = 4 * (width + 1);
@@ -479,6 +506,14 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   for (int r = 0; r < sh; ++r) {
     float acc[4 * BK_MAX_LAYERS], all[4 * BK_MAX_LAYERS];
     for (int i = 0; i < 4 * nslots; ++i) acc[i] = 0.0f;
+    /* per layer on this row: 0 a full-resolution slot, 1 a coarse layer to
+     * read back, 2 a coarse layer empty here */
+    int kind[BK_MAX_LAYERS], ra[BK_MAX_LAYERS], rb[BK_MAX_LAYERS];
+    float ty[BK_MAX_LAYERS];
+    for (int l = 0; ncoarse > 0 && l < nlayers; ++l) {
+      BK_GLOBAL const int* m = lmeta + BK_LM_SIZE * l;
+      kind[l] = m[BK_LM_LEVEL] == 0 ? 0 : (bk_lod_row(m, lodflags, y0 + r, &ra[l], &rb[l], &ty[l]) ? 1 : 2);
+    }
     for (int x = 0; x < width; ++x) {
       for (int l = 0; l < nslots; ++l) {
         BK_GLOBAL const float* d = D + l * lstride + r * rstride + 4 * x;
@@ -491,15 +526,20 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       if (ncoarse > 0) {
         for (int l = 0; l < nlayers; ++l) {
           BK_GLOBAL const int* m = lmeta + BK_LM_SIZE * l;
-          if (m[BK_LM_LEVEL] == 0) {
+          float* o = all + 4 * l;
+          if (kind[l] == 0) {
             int q = m[BK_LM_INDEX];
-            for (int k = 0; k < 4; ++k) all[4 * l + k] = acc[4 * q + k];
-          } else {
-            bk_lod_fetch(lod, m, x, y0 + r, all + 4 * l);
-            int q = m[BK_LM_FULL];
-            if (q >= 0)
-              for (int k = 0; k < 4; ++k) all[4 * l + k] += acc[4 * q + k];
+            for (int k = 0; k < 4; ++k) o[k] = acc[4 * q + k];
+            continue;
           }
+          if (kind[l] == 1) {
+            bk_lod_fetch(lod, m, ra[l], rb[l], ty[l], x, o);
+          } else {
+            o[0] = o[1] = o[2] = o[3] = 0.0f;
+          }
+          int q = m[BK_LM_FULL];
+          if (q >= 0)
+            for (int k = 0; k < 4; ++k) o[k] += acc[4 * q + k];
         }
         a = all;
       }

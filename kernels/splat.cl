@@ -27,14 +27,14 @@ __kernel void bk_stripes_lod(__constant const float* L, __global const float* co
                              __global const int* rowstart, __global const int* rowmax, int nrows, int roff,
                              int width, int height, int nslots, int rmax, float scale, int sh,
                              int first_stripe, int nstripes, __global float* scratch, __global float* out,
-                             int obase) {
+                             int obase, __global int* flags, int fbase) {
   int id = get_global_id(0);
   if (id >= nstripes) return;
   int y0 = (first_stripe + id) * sh;
   if (y0 >= height) return;
   __global float* D = scratch + (size_t)id * nslots * sh * 4 * (width + 1);
   bk_stripe_lod(L, col, geo, pos, nrm, lay, rowstart, rowmax, nrows, roff, width, height, nslots, rmax, scale,
-                y0, sh, D, out + obase);
+                y0, sh, D, out + obase, flags + fbase);
 }
 
 /* One work-item per output stripe of `sh` rows, stripes first_stripe + id;
@@ -44,14 +44,14 @@ __kernel void bk_stripes(__constant const float* L, __global const float* col,
                          __global const int* lay, __global const int* rowmax,
                          int pw, int ph, int pad, int ngrids, int width, int height, int nslots,
                          int nlayers, int ncoarse, __global const int* lmeta, __global const float* lod,
-                         int rmax, float span_radius, int sh, int first_stripe, int nstripes,
+                         __global const int* lodflags, int rmax, float span_radius, int sh, int first_stripe, int nstripes,
                          __global float* scratch, __global float* out) {
   int id = get_global_id(0);
   if (id >= nstripes) return;
   int y0 = (first_stripe + id) * sh;
   if (y0 >= height) return;
   __global float* D = scratch + (size_t)id * nslots * sh * 4 * (width + 1);
-  bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nslots, nlayers, ncoarse, lmeta, lod,
+  bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nslots, nlayers, ncoarse, lmeta, lod, lodflags,
             rmax, span_radius, y0, sh, D, out);
 }
 

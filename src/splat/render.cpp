@@ -28,6 +28,7 @@ struct Level {
   std::vector<float> col, geo, pos, nrm;
   std::vector<int> lay, rowstart, rowmax;
   size_t obase = 0;  // offset of its first layer image in the coarse buffer (floats)
+  size_t fbase = 0;  // offset of its first layer's row flags
   int nrows() const { return (int)rowstart.size() - 1; }
 };
 
@@ -41,6 +42,7 @@ struct Particles {
   std::vector<Level> levels;
   int ncoarse = 0;               // layers drawn at a coarse level
   size_t lod_floats = 0;
+  size_t lod_rows = 0;           // row flags of the coarse layers
 };
 
 int thread_count(int requested) {
@@ -683,6 +685,7 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
   }
   P.levels.clear();
   P.lod_floats = 0;
+  P.lod_rows = 0;
   P.ncoarse = 0;
   for (int v = 1; v <= kMaxLevel; ++v) {
     Level Lv;
@@ -699,14 +702,17 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
     Lv.lw = (P.w + B - 1) / B + 2;
     Lv.lh = (P.h + B - 1) / B + 2;
     Lv.obase = P.lod_floats;
+    Lv.fbase = P.lod_rows;
     for (int k = 0; k < Lv.nslots; ++k) {
       int* m = &P.lmeta[BK_LM_SIZE * Lv.layers[k]];
       m[BK_LM_LEVEL] = v;
       m[BK_LM_INDEX] = (int)(P.lod_floats + (size_t)k * Lv.lw * Lv.lh * 4);
       m[BK_LM_W] = Lv.lw;
       m[BK_LM_H] = Lv.lh;
+      m[BK_LM_FLAGS] = (int)(P.lod_rows + (size_t)k * Lv.lh);
     }
     P.lod_floats += (size_t)Lv.nslots * Lv.lw * Lv.lh * 4;
+    P.lod_rows += (size_t)Lv.nslots * Lv.lh;
     const int bx0 = floordiv(-P.pad, B), bx1 = floordiv(P.w + P.pad - 1, B);
     const int by0 = floordiv(-P.pad, B), by1 = floordiv(P.h + P.pad - 1, B);
     const int nbx = bx1 - bx0 + 1, nby = by1 - by0 + 1;
@@ -839,6 +845,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
   std::vector<float> lod(std::max<size_t>(P.lod_floats, 1), 0.f);
+  std::vector<int> lodflags(std::max<size_t>(P.lod_rows, 1), 0);
   int total = 0;
   for (const Level& Lv : P.levels) total += (Lv.lh + kStripe - 1) / kStripe;
   const int nstripes = (P.h + kStripe - 1) / kStripe;
@@ -854,7 +861,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
       if (D.size() < scratch) D.resize(scratch);
       bk_stripe_lod(P.L.data(), Lv.col.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), Lv.lay.data(),
                     Lv.rowstart.data(), Lv.rowmax.data(), Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax,
-                    scale, si * kStripe, kStripe, D.data(), lod.data() + Lv.obase);
+                    scale, si * kStripe, kStripe, D.data(), lod.data() + Lv.obase, lodflags.data() + Lv.fbase);
       prog.update(++done);
     });
   }
@@ -865,7 +872,8 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
     auto& D = bufs[worker];
     if (D.size() < scratch) D.resize(scratch);
     bk_stripe(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.rowmax.data(), P.pw, P.ph,
-              P.pad, P.ngrids, P.w, P.h, P.nslots, P.nlayers, P.ncoarse, P.lmeta.data(), lod.data(), P.rmax, P.span_radius,
+              P.pad, P.ngrids, P.w, P.h, P.nslots, P.nlayers, P.ncoarse, P.lmeta.data(), lod.data(), lodflags.data(),
+              P.rmax, P.span_radius,
               si * kStripe, kStripe, D.data(), out.data());
     prog.update(++done);
   });
@@ -919,6 +927,7 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   ClBuffer bnrm(rt.buffer(CL_MEM_READ_WRITE, P.nrm.size() * 4, P.nrm.data()));
   ClBuffer bout(rt.buffer(CL_MEM_WRITE_ONLY, n * 16));
   ClBuffer blod(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(P.lod_floats, 1) * 4));
+  ClBuffer blodflags(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(P.lod_rows, 1) * 4));
   cl_kernel kn = rt.kernel("bk_norm");
   int ni = (int)np;
   set_arg(kn, 0, sizeof(cl_mem), bL.ptr());
@@ -966,8 +975,10 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
     set_arg(kl, 14, sizeof(float), &scale);
     set_arg(kl, 15, sizeof(int), &sh);
     set_arg(kl, 19, sizeof(cl_mem), blod.ptr());
-    int obase = (int)Lv.obase;
+    int obase = (int)Lv.obase, fbase = (int)Lv.fbase;
     set_arg(kl, 20, sizeof(int), &obase);
+    set_arg(kl, 21, sizeof(cl_mem), blodflags.ptr());
+    set_arg(kl, 22, sizeof(int), &fbase);
     ClBuffer scr;
     run_stripes(rt, kl, (Lv.lh + kStripe - 1) / kStripe, (size_t)Lv.nslots * kStripe * 4 * (Lv.lw + 1) * 4, 16, scr,
                 18, prog, done);
@@ -985,12 +996,13 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   for (int i = 0; i < 9; ++i) set_arg(ks, 6 + i, sizeof(int), &args_i[i]);
   set_arg(ks, 15, sizeof(cl_mem), blmeta.ptr());
   set_arg(ks, 16, sizeof(cl_mem), blod.ptr());
-  set_arg(ks, 17, sizeof(int), &P.rmax);
-  set_arg(ks, 18, sizeof(float), &P.span_radius);
-  set_arg(ks, 19, sizeof(int), &sh);
-  set_arg(ks, 23, sizeof(cl_mem), bout.ptr());
+  set_arg(ks, 17, sizeof(cl_mem), blodflags.ptr());
+  set_arg(ks, 18, sizeof(int), &P.rmax);
+  set_arg(ks, 19, sizeof(float), &P.span_radius);
+  set_arg(ks, 20, sizeof(int), &sh);
+  set_arg(ks, 24, sizeof(cl_mem), bout.ptr());
   ClBuffer scr;
-  run_stripes(rt, ks, nstripes, (size_t)P.nslots * kStripe * 4 * (P.w + 1) * 4, 20, scr, 22, prog, done);
+  run_stripes(rt, ks, nstripes, (size_t)P.nslots * kStripe * 4 * (P.w + 1) * 4, 21, scr, 23, prog, done);
   prog.finish();
   BK_CL(clEnqueueReadBuffer(rt.queue(), bout.get(), CL_TRUE, 0, n * 16, out.data(), 0, nullptr, nullptr));
   st.ms_gather = now_ms() - t1;
