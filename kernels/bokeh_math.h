@@ -30,7 +30,6 @@
 #define bk_floor floor
 #define bk_cos cos
 #define bk_sin sin
-#define bk_asin asin
 #define bk_fmin fmin
 #define bk_fmax fmax
 #else
@@ -45,7 +44,6 @@
 #define bk_floor std::floor
 #define bk_cos std::cos
 #define bk_sin std::sin
-#define bk_asin std::asin
 #define bk_fmin std::fmin
 #define bk_fmax std::fmax
 #endif
