@@ -88,6 +88,20 @@ struct Result {
   char err[256] = {0};
 };
 
+// Median, min and max of the runs' times; the process's peak memory.
+void set_times(Result& r, std::vector<double> ms) {
+  std::sort(ms.begin(), ms.end());
+  r.median_ms = ms[ms.size() / 2];
+  r.min_ms = ms.front();
+  r.max_ms = ms.back();
+}
+
+void set_peak(Result& r) {
+  struct rusage ru;
+  getrusage(RUSAGE_SELF, &ru);
+  r.peak_mb = ru.ru_maxrss / 1024.0;
+}
+
 Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, int reps, float detail, bool exact,
                   int layers) {
   Result r;
@@ -115,10 +129,7 @@ Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, in
       render_frame(in, cam, lens, o, &st);
       ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
     }
-    std::sort(ms.begin(), ms.end());
-    r.median_ms = ms[ms.size() / 2];
-    r.min_ms = ms.front();
-    r.max_ms = ms.back();
+    set_times(r, ms);
     r.layers = st.layers;
     r.prep_ms = st.ms_prepare;
     r.norm_ms = st.ms_norm;
@@ -129,9 +140,7 @@ Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, in
   } catch (const std::exception& e) {
     std::snprintf(r.err, sizeof r.err, "%s", e.what());
   }
-  struct rusage ru;
-  getrusage(RUSAGE_SELF, &ru);
-  r.peak_mb = ru.ru_maxrss / 1024.0;
+  set_peak(r);
   return r;
 }
 
@@ -181,17 +190,12 @@ Result run_floor(const Frame& f, bool opencl, int reps) {
       }
       std::snprintf(r.path, sizeof r.path, "cpu (%d threads)", th);
     }
-    std::sort(ms.begin(), ms.end());
-    r.median_ms = ms[ms.size() / 2];
-    r.min_ms = ms.front();
-    r.max_ms = ms.back();
+    set_times(r, ms);
     r.ok = true;
   } catch (const std::exception& e) {
     std::snprintf(r.err, sizeof r.err, "%s", e.what());
   }
-  struct rusage ru;
-  getrusage(RUSAGE_SELF, &ru);
-  r.peak_mb = ru.ru_maxrss / 1024.0;
+  set_peak(r);
   return r;
 }
 

@@ -136,32 +136,35 @@ BK_FN float bk_chain_int(const float* cx, const float* cy, const float* cs, int 
   return acc;
 }
 
-/* asin on [-1, 1] to about 1e-7 (Cephes' asinf polynomial), the same on
- * both paths and much cheaper than a library call. */
-BK_FN float bk_asin1(float x) {
-  float a = bk_fabs(x), z, r;
-  if (a > 0.5f) {
-    z = 0.5f * (1.0f - a);
+/* asin(y / Y) for |y| <= Y (Cephes' asinf polynomial, about 1e-7), with
+ * 1 - |y| / Y taken as (Y - |y|) / Y: near the ends, where asin is steep, the
+ * rounding of y / Y would cost up to 2e-4 of a sprite's energy.  The same on
+ * both paths and cheaper than a library call. */
+BK_FN float bk_asin_ratio(float y, float Y) {
+  float a = bk_fabs(y), z, r;
+  if (a >= Y) {
+    r = 1.57079632679489662f;
+  } else if (a > 0.5f * Y) {
+    z = 0.5f * (Y - a) / Y;
     float t = bk_sqrt(z);
     r = 1.57079632679489662f - 2.0f * (t + t * z * ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z +
                                                       4.5470025998e-2f) * z + 7.4953002686e-2f) * z +
                                                     1.6666752422e-1f));
   } else {
-    z = a * a;
-    r = a + a * z * ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z +
+    float x = a / Y;
+    z = x * x;
+    r = x + x * z * ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z +
                       7.4953002686e-2f) * z + 1.6666752422e-1f);
   }
-  return x < 0.0f ? -r : r;
+  return y < 0.0f ? -r : r;
 }
 
-/* Antiderivative of sqrt(a - b y^2) (a, b > 0) for |y| <= sqrt(a / b), given
- * sb = sqrt(b) and k = sqrt(b / a).  Rows telescope through it, so a sprite's
- * total is exact whatever the rounding inside. */
-BK_FN float bk_sqrt_int(float a, float b, float sb, float k, float y) {
-  float t = y * k;
-  t = t < -1.0f ? -1.0f : (t > 1.0f ? 1.0f : t);
-  float r = a - b * y * y;
-  return 0.5f * (y * bk_sqrt(r > 0.0f ? r : 0.0f) + a / sb * bk_asin1(t));
+/* Antiderivative of sb sqrt(Y^2 - y^2) (= sqrt(a - b y^2) with b = sb^2,
+ * a = b Y^2) for |y| <= Y.  Rows telescope through it, so a sprite's total
+ * is exact whatever the rounding inside. */
+BK_FN float bk_sqrt_int(float sb, float Y, float y) {
+  float r = (Y - y) * (Y + y);
+  return 0.5f * sb * (y * bk_sqrt(r > 0.0f ? r : 0.0f) + Y * Y * bk_asin_ratio(y, Y));
 }
 
 /* sub-rows per pixel row: small sprites, whose outline spans few rows, are
@@ -200,7 +203,7 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
     for (int k = 0; k < K; ++k) {
       float rr = rg[BK_R_RHO + k] * R, amp = rg[BK_R_AMP + k];
       if (amp == 0.0f) continue;
-      float a = q11 * rr * rr, Y = bk_sqrt(a / det), sb = bk_sqrt(det), kk = 1.0f / Y;
+      float a = q11 * rr * rr, Y = bk_sqrt(a / det), sb = bk_sqrt(det);
       /* consecutive bands share a boundary: the antiderivative there is kept */
       float ylast = 3.0e38f, Flast = 0.0f;
       for (int dy = dy0; dy <= dy1; ++dy)
@@ -211,8 +214,8 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
           float h = y1 - y0;
           if (!(h > 0.0f)) continue;
           float mid = -q12 * 0.5f * (y1 + y0); /* mean of -q12 y */
-          float F1 = y1 == ylast ? Flast : bk_sqrt_int(a, det, sb, kk, y1);
-          float F0 = bk_sqrt_int(a, det, sb, kk, y0);
+          float F1 = y1 == ylast ? Flast : bk_sqrt_int(sb, Y, y1);
+          float F0 = bk_sqrt_int(sb, Y, y0);
           ylast = y0;
           Flast = F0;
           float hw = (F1 - F0) / h; /* mean sqrt */

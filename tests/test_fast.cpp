@@ -166,3 +166,38 @@ TEST(LevelsOfDetail, CpuAndOpenCLAgreeAndRepeat) {
   EXPECT_EQ(0, std::memcmp(a.data(), a2.data(), a.size() * sizeof(float))) << "cpu";
   EXPECT_EQ(0, std::memcmp(b.data(), b2.data(), b.size() * sizeof(float))) << "opencl";
 }
+
+// The span path's normalisation is analytic (bk_span_area): every pixel row
+// carries exactly its share of the ring staircase's area, so the emitted
+// weights must sum to that area for every radius, squeeze, direction and
+// outline (ellipse, straight and curved blades, near and far).  Measured worst
+// relative difference 1.2e-6 (before the ends of the ellipse's rows were
+// integrated without rounding y / Y, 2.2e-4); bound 3e-6.
+TEST(SpanPath, WeightsSumToTheAnalyticAreaAtEveryRadius) {
+  for (const char* name : {"ideal", "vintage", "hexagon", "soap-bubble"}) {
+    Lens lens = preset(name);
+    auto L = lens.block(1920, 1080);
+    double worst = 0;
+    float worst_R = 0;
+    for (int t = 0; t < 3000; ++t) {
+      float R = (t % 2 ? -1.f : 1.f) * (0.55f + 0.0237f * t);
+      float s = t % 3 == 0 ? 1.f : 0.55f + 0.4f * ((t * 7) % 10) / 10.f;
+      float ang = 0.37f * t, ex = std::cos(ang), ey = std::sin(ang);
+      float oy = ((t * 13) % 17) / 17.f - 0.5f;
+      int h = bk_footprint(R);
+      int W = 4 * h + 8, rstride = 4 * (W + 1);
+      std::vector<float> D((size_t)(2 * h + 1) * rstride, 0.f);
+      float c[4] = {1, 1, 1, 1};
+      bk_span_sprite(L.data(), R, s, ex, ey, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c);
+      double tot = 0;
+      for (int r = 0; r <= 2 * h; ++r) {
+        double a = 0;
+        for (int x = 0; x < W; ++x) tot += (a += D[(size_t)r * rstride + 4 * x]);
+      }
+      double e = std::fabs(tot / bk_span_area(L.data(), R, s) - 1);
+      if (e > worst) { worst = e; worst_R = R; }
+    }
+    std::printf("%s: worst |sum / area - 1| %.2e at R %.2f\n", name, worst, worst_R);
+    EXPECT_LT(worst, 3e-6) << name << " at R " << worst_R;
+  }
+}

@@ -192,6 +192,43 @@ void check_same_window(const OIIO::ImageSpec& a, const OIIO::ImageSpec& b, const
   }
 }
 
+// The parts as the pass records them (for the output), and the colour
+// part's compression, metadata and attributes.
+void set_parts_and_metadata(RenderPass& rp, const OIIO::ImageSpec* parts, size_t nparts,
+                            const OIIO::ImageSpec& colour) {
+  for (size_t k = 0; k < nparts; ++k) {
+    const OIIO::ImageSpec& sp = parts[k];
+    PartInfo pi;
+    pi.name = sp.get_string_attribute("name", "");
+    pi.width = sp.width; pi.height = sp.height; pi.x0 = sp.x; pi.y0 = sp.y;
+    pi.tile_width = sp.tile_width; pi.tile_height = sp.tile_height;
+    pi.metadata = std::shared_ptr<void>(new OIIO::ParamValueList(sp.extra_attribs),
+                                        [](void* p) { delete static_cast<OIIO::ParamValueList*>(p); });
+    rp.parts.push_back(std::move(pi));
+  }
+  rp.compression = colour.get_string_attribute("compression", "");
+  rp.metadata = new OIIO::ParamValueList(colour.extra_attribs);
+  for (const auto& pv : colour.extra_attribs) rp.attributes[pv.name().string()] = pv.get_string(1 << 20);
+}
+
+// The pass's data and display windows from its colour part, and which colour
+// channels it has (names, half or float).
+void set_window_and_colour(RenderPass& rp, const OIIO::ImageSpec& sp, const ChanRef* const cr[4],
+                           const std::string& path) {
+  rp.width = sp.width;
+  rp.height = sp.height;
+  rp.x0 = sp.x;
+  rp.y0 = sp.y;
+  rp.full_width = sp.full_width;
+  rp.full_height = sp.full_height;
+  rp.full_x = sp.full_x;
+  rp.full_y = sp.full_y;
+  if (rp.width <= 0 || rp.height <= 0) throw Error(path + ": empty image");
+  rp.has_alpha = cr[3] != nullptr;
+  for (int i = 0; i < 4; ++i) rp.color_names[i] = cr[i] ? cr[i]->name : "";
+  for (int i = 0; i < 4; ++i) rp.color_half[i] = cr[i] && cr[i]->half;
+}
+
 // Deep input: the first deep part.  Colour and depth are found as in a flat
 // pass (R,G,B(,A) or <layer>.R..., Z, depth.Z, ...), in that part; ZBack (or
 // <depth>Back) is read when present and orders samples of equal Z.  Other
@@ -224,33 +261,10 @@ RenderPass read_deep(OIIO::ImageInput& in, const FileIndex& all, int part, const
   rp.path = path;
   rp.deep = true;
   rp.deep_has_zback = zb != nullptr;
-  rp.width = sp.width;
-  rp.height = sp.height;
-  rp.x0 = sp.x;
-  rp.y0 = sp.y;
-  rp.full_width = sp.full_width;
-  rp.full_height = sp.full_height;
-  rp.full_x = sp.full_x;
-  rp.full_y = sp.full_y;
-  if (rp.width <= 0 || rp.height <= 0) throw Error(path + ": empty image");
-  rp.has_alpha = cr[3] != nullptr;
-  for (int i = 0; i < 4; ++i) rp.color_names[i] = cr[i] ? cr[i]->name : "";
-  // the output is flat float (half where the deep file stored half)
-  for (int i = 0; i < 4; ++i) rp.color_half[i] = cr[i] && cr[i]->half;
+  set_window_and_colour(rp, sp, cr, path);  // the output is flat float (half where the deep file stored half)
   rp.color_part = 0;
   rp.depth_part = 0;
-  {
-    PartInfo pi;
-    pi.name = sp.get_string_attribute("name", "");
-    pi.width = sp.width; pi.height = sp.height; pi.x0 = sp.x; pi.y0 = sp.y;
-    pi.tile_width = sp.tile_width; pi.tile_height = sp.tile_height;
-    pi.metadata = std::shared_ptr<void>(new OIIO::ParamValueList(sp.extra_attribs),
-                                        [](void* p) { delete static_cast<OIIO::ParamValueList*>(p); });
-    rp.parts.push_back(std::move(pi));
-  }
-  rp.compression = sp.get_string_attribute("compression", "");
-  rp.metadata = new OIIO::ParamValueList(sp.extra_attribs);
-  for (const auto& pv : sp.extra_attribs) rp.attributes[pv.name().string()] = pv.get_string(1 << 20);
+  set_parts_and_metadata(rp, &sp, 1, sp);
   rp.depth_name = dz->name;
   rp.depth_half = dz->half;
   rp.depth_source = path;
@@ -349,31 +363,9 @@ RenderPass read_pass(const std::string& path, const ReadOptions& opt) {
   for (int i = 1; i < 3; ++i)
     if (cr[i]->part != cr[0]->part) check_same_window(csp, fi.parts[cr[i]->part], cr[i]->name, path);
   if (cr[3] && cr[3]->part != cr[0]->part) check_same_window(csp, fi.parts[cr[3]->part], cr[3]->name, path);
-  rp.width = csp.width;
-  rp.height = csp.height;
-  rp.x0 = csp.x;
-  rp.y0 = csp.y;
-  rp.full_width = csp.full_width;
-  rp.full_height = csp.full_height;
-  rp.full_x = csp.full_x;
-  rp.full_y = csp.full_y;
-  if (rp.width <= 0 || rp.height <= 0) throw Error(path + ": empty image");
-  rp.has_alpha = cr[3] != nullptr;
-  for (int i = 0; i < 4; ++i) rp.color_names[i] = cr[i] ? cr[i]->name : "";
-  for (int i = 0; i < 4; ++i) rp.color_half[i] = cr[i] && cr[i]->half;
+  set_window_and_colour(rp, csp, cr, path);
   rp.color_part = cr[0]->part;
-  for (auto& sp : fi.parts) {
-    PartInfo pi;
-    pi.name = sp.get_string_attribute("name", "");
-    pi.width = sp.width; pi.height = sp.height; pi.x0 = sp.x; pi.y0 = sp.y;
-    pi.tile_width = sp.tile_width; pi.tile_height = sp.tile_height;
-    pi.metadata = std::shared_ptr<void>(new OIIO::ParamValueList(sp.extra_attribs),
-                                        [](void* p) { delete static_cast<OIIO::ParamValueList*>(p); });
-    rp.parts.push_back(std::move(pi));
-  }
-  rp.compression = csp.get_string_attribute("compression", "");
-  rp.metadata = new OIIO::ParamValueList(csp.extra_attribs);
-  for (const auto& pv : csp.extra_attribs) rp.attributes[pv.name().string()] = pv.get_string(1 << 20);
+  set_parts_and_metadata(rp, fi.parts.data(), fi.parts.size(), csp);
 
   // depth: explicit file, or this file
   const size_t npix = (size_t)rp.width * rp.height;
