@@ -201,3 +201,27 @@ TEST(SpanPath, WeightsSumToTheAnalyticAreaAtEveryRadius) {
     EXPECT_LT(worst, 3e-6) << name << " at R " << worst_R;
   }
 }
+
+// Row prefix sums are plain float: a bright light adds +v and -v into a
+// difference row, and what its cancellation leaves runs on to the row's end.
+// On a 1920 px row, lights of 2e4 over a 1e-3 background blurred by 60 px,
+// the residual right of the lights measured 5e-7 (full resolution) and
+// 2.4e-7 (levels of detail): 1/2000 of the background.  Bound 5e-6.
+TEST(Precision, RowSumsLeaveNoStreakRightOfBrightLights) {
+  Camera cam = bt::artist_camera(2.0, 1000.0);
+  cam.max_radius = 80;
+  const int w = 1920, h = 48;
+  float z = (float)bt::depth_for_radius(cam, 60.0, w);
+  bt::Frame f(w, h, z, 1e-3f, 1e-3f, 1e-3f);
+  for (int k = 0; k < 8; ++k) f.set(100 + 37 * k, 24, 2e4f, 2e4f, 2e4f, z);
+  for (float detail : {0.f, 8.f}) {
+    RenderOptions o;
+    o.path = RenderOptions::Path::Cpu;
+    o.detail = detail;
+    auto out = render_frame(f.input(), cam, preset("ideal"), o);
+    double worst = 0;
+    for (int x = 1000; x < 1800; ++x) worst = std::max(worst, std::fabs(out[4 * ((size_t)24 * w + x)] - 1e-3));
+    std::printf("detail %g: residual right of the lights %.2e\n", detail, worst);
+    EXPECT_LT(worst, 5e-6) << "detail " << detail;
+  }
+}
