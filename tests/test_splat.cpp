@@ -354,3 +354,135 @@ TEST(DepthEdges, RimPixelsOfASharpLightJoinTheLight) {
   EXPECT_LT(err(snapped), 0.05 * err(bare));
   EXPECT_GT(err(bare), 100.0);  // the halo it removes: rim energy spread by the background's 10 px
 }
+
+// Soft layer edges (docs/renderer.md, "Soft layer edges").  A receding
+// textured ground: the signed radius runs linearly with the image row (1/z
+// is linear in y on a plane) from +36 px at the top through focus to -18 px
+// at the bottom, so the layer rule cuts it into 13 layers.  Nothing occludes
+// anything, so the plain sum (one layer) is the right image; the error
+// against it near the layer boundaries is the seam.
+namespace {
+struct SeamError {
+  double band = 0, elsewhere = 0, bias = 0;  // RMSE in the band / elsewhere, mean signed error in the band
+  int layers = 0;
+  long soft = 0;
+  std::vector<float> img;
+};
+bt::Frame receding_plane(const Camera& cam, int w, int h) {
+  bt::Frame f(w, h, 1.0f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      // a checker that grows toward the camera, plus finer stripes in blue
+      double sc = 3.0 + 9.0 * y / h;
+      bool ch = ((int)std::floor(x / sc) + (int)std::floor(y / sc)) % 2;
+      float r = ch ? 0.85f : 0.1f, g = ch ? 0.7f : 0.15f, b = 0.2f + 0.6f * ((x / 5) % 2);
+      f.set(x, y, r, g, b, (float)bt::depth_for_radius(cam, 36.0 - 54.0 * (y + 0.5) / h, w));
+    }
+  return f;
+}
+SeamError seam_error(bool soft, bool opencl = false) {
+  const int w = 240, h = 200;
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 64;
+  bt::Frame f = receding_plane(cam, w, h);
+  RenderOptions o;
+  o.path = opencl ? RenderOptions::Path::OpenCL : RenderOptions::Path::Cpu;
+  o.soft_layers = soft;
+  RenderStats st;
+  SeamError e;
+  e.img = render_frame(f.input(), cam, Lens(), o, &st);
+  o.max_layers = 1;
+  o.path = RenderOptions::Path::Cpu;
+  auto ref = render_frame(f.input(), cam, Lens(), o);
+  // the seam band: rows within a boundary's blur (|b| + 2 px) of its row
+  std::vector<unsigned char> band(h, 0);
+  for (int l = 0; l + 1 < (int)st.layer_upper.size(); ++l) {
+    double b = st.layer_upper[l], yb = (36.0 - b) / 54.0 * h - 0.5;
+    for (int y = 0; y < h; ++y)
+      if (std::fabs(y - yb) <= std::fabs(b) + 2.0) band[y] = 1;
+  }
+  double eb = 0, ee = 0, sb = 0;
+  long nb = 0, ne = 0;
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x)
+      for (int k = 0; k < 3; ++k) {
+        double d = e.img[4 * (y * w + x) + k] - ref[4 * (y * w + x) + k];
+        if (band[y]) { eb += d * d; sb += d; ++nb; }
+        else { ee += d * d; ++ne; }
+      }
+  e.band = std::sqrt(eb / std::max(1L, nb));
+  e.elsewhere = std::sqrt(ee / std::max(1L, ne));
+  e.bias = sb / std::max(1L, nb);
+  e.layers = st.layers;
+  e.soft = st.soft;
+  return e;
+}
+}  // namespace
+
+// Measured (CPU): seam-band RMSE 0.01858 hard, 0.01427 soft (0.77x); mean
+// signed error in the band (the seams are dark) -0.00434 hard, -0.00036 soft;
+// elsewhere 0.00553 / 0.00550 (the fill's blurred colour, the same both ways).
+TEST(Layers, SoftEdgesRemoveSeamsOnARecedingPlane) {
+  SeamError hard = seam_error(false), soft = seam_error(true);
+  std::printf("receding plane, %d layers: seam band RMSE %.5f hard, %.5f soft (%ld shares; ratio %.3f); "
+              "mean signed error in the band %.5f hard, %.5f soft; elsewhere %.5f hard, %.5f soft\n",
+              hard.layers, hard.band, soft.band, soft.soft, soft.band / hard.band, hard.bias, soft.bias,
+              hard.elsewhere, soft.elsewhere);
+  EXPECT_EQ(hard.soft, 0);
+  EXPECT_GT(soft.soft, 10000);
+  EXPECT_LT(soft.band, 0.85 * hard.band);
+  EXPECT_LT(std::fabs(soft.bias), 0.6 * std::fabs(hard.bias));
+  EXPECT_LT(soft.elsewhere, 1.05 * hard.elsewhere);
+  // the share grid renders the same on the OpenCL path (CpuVsOpenCL's tolerance)
+  SeamError cl = seam_error(true, true);
+  double peak = 0;
+  for (float v : soft.img) peak = std::max(peak, (double)std::fabs(v));
+  size_t bad = 0;
+  for (size_t k = 0; k < soft.img.size(); ++k)
+    if (std::fabs(soft.img[k] - cl.img[k]) > 1e-5 * std::fabs(soft.img[k]) + 2e-6 * peak) ++bad;
+  EXPECT_EQ(bad, 0u);
+}
+
+// The blend zones adapt to the layer plan: a quarter of the narrower of the
+// two layers' widths at each boundary of a continuous ramp (so about b / 12
+// on the far side, where a layer spans half its first radius), none where the
+// depth jumps, none at the far edge of the in-focus layer; the front-layer
+// fraction of a particle falls linearly from 1 to 0 across its zone.
+TEST(Layers, BlendZonesFollowTheLayerPlan) {
+  std::vector<unsigned char> valid(4000, 1);
+  std::vector<float> R(4000);
+  for (int i = 0; i < 4000; ++i) R[i] = -40.0f + 100.0f * i / 4000;  // a continuous ramp
+  LayerPlan p = plan_layers(R, valid, 16);
+  ASSERT_EQ((int)p.zone.size(), p.count() - 1);
+  int soft = 0;
+  for (int k = 0; k + 1 < p.count(); ++k) {
+    float b = p.upper[k];
+    if (k == p.layer_of(0.0f)) {  // (here the in-focus layer merged with [1, 3) px)
+      EXPECT_EQ(p.zone[k], 0.f) << "in-focus layer's far edge at " << b;
+      continue;
+    }
+    if (k == 0 || k + 2 >= p.count()) continue;  // the end layers' widths are their planned spans
+    float wl = b - p.upper[k - 1], wr = p.upper[k + 1] - b;
+    EXPECT_NEAR(p.zone[k], 0.25f * std::min(wl, wr), 0.1f) << "boundary " << b;
+    if (b > 8.f) EXPECT_NEAR(p.zone[k] / b, 1.0f / 12, 0.01f) << "boundary " << b;
+    ++soft;
+    // the front-layer fraction across the zone: 1 -> 0, continuous at its ends
+    float z = p.zone[k], wf;
+    EXPECT_EQ(p.zone_of(b - 1.01f * z, p.layer_of(b - 1.01f * z), &wf), -1);
+    EXPECT_EQ(p.zone_of(b - 0.5f * z, k, &wf), k);
+    EXPECT_NEAR(wf, 0.75f, 1e-4f);
+    EXPECT_EQ(p.zone_of(b + 0.5f * z, k + 1, &wf), k);
+    EXPECT_NEAR(wf, 0.25f, 1e-4f);
+  }
+  EXPECT_GE(soft, 6);
+  // two depths: a jump, no zone
+  for (int i = 0; i < 4000; ++i) R[i] = i < 2000 ? 3.0f : 12.0f;
+  LayerPlan jump = plan_layers(R, valid, 16);
+  ASSERT_EQ(jump.count(), 2);
+  EXPECT_EQ(jump.zone[0], 0.f);
+  // a sharp object in focus over a ramp behind it that starts at 1 px
+  for (int i = 0; i < 4000; ++i) R[i] = i < 1000 ? 0.0f : 1.0f + 20.0f * (i - 1000) / 3000;
+  LayerPlan focus = plan_layers(R, valid, 16);
+  EXPECT_EQ(focus.zone[0], 0.f);
+  EXPECT_GT(focus.zone[1], 0.f);
+}

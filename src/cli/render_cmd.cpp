@@ -76,6 +76,7 @@ class FrameRenderer {
     opt.exact = args.has("--exact");
     opt.fill_hidden = !args.has("--no-fill");
     opt.snap_edges = !args.has("--no-edge-snap");
+    opt.soft_layers = !args.has("--hard-layers");
     opt.span_radius = (float)args.number("--span-radius", 0.5);
     if (!(opt.span_radius >= 0.5f)) throw UsageError("--span-radius must be >= 0.5 px");
     opt.detail = (float)args.number("--detail", RenderOptions{}.detail);
@@ -615,6 +616,7 @@ int cmd_render(int argc, char** argv) {
       {"--layers", "", "N", "most depth layers (default 16; 1 = a plain sum, no occlusion)"},
       {"--exact", "", "", "evaluate every sprite pixel by pixel (O(R^2); the reference for the span path)"},
       {"--no-fill", "", "", "do not fill the background hidden behind nearer layers"},
+      {"--hard-layers", "", "", "give each particle to exactly one depth layer (default: soft edges between neighbouring layers of a continuous depth)"},
       {"--no-edge-snap", "", "", "keep depth-edge pixels (antialiased depth, highlight rims) where the depth puts them"},
       {"--detail", "", "PX", "draw a layer at 1/2, 1/4 ... resolution where its sprites keep a radius of at least PX (default 8; 0 = all at full resolution)"},
       {"--span-radius", "", "PX", "sprites of at least this radius take the span path (default 0.5: all but points)"},
@@ -685,6 +687,7 @@ int cmd_render(int argc, char** argv) {
     std::printf("hidden-background particles %ld, depth-edge pixels split %ld, NaN/Inf colour %ld, clamped %ld\n",
                 st.hidden, st.snapped, st.invalid_color, st.clamped);
     if (st.behind) std::printf("deep: particles of the surface behind %ld\n", st.behind);
+    std::printf("soft layer edges: %ld shares given to a neighbouring layer\n", st.soft);
     std::printf("layers: %d, upper bounds (px):", st.layers);
     for (float u : st.layer_upper) std::printf(" %.2f", u);
     std::printf("\nlevel per layer (v: drawn at 1/2^v):");

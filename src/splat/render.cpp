@@ -64,6 +64,13 @@ void parallel_for(int n, int threads, F&& f) {
 
 }  // namespace
 
+// The blend zone's half-width as a fraction of the narrower of its two
+// layers' planned widths (render.h, LayerPlan): a quarter, so the zones at the
+// two ends of a layer never meet.  Measured on the receding plane of
+// Layers.SoftEdgesRemoveSeamsOnARecedingPlane: seam error 0.81x / 0.77x /
+// 0.76x the hard layers' at 0.15 / 0.25 / 0.4 (docs/renderer.md).
+constexpr float kZoneFraction = 0.25f;
+
 int LayerPlan::layer_of(float R) const {
   for (int l = 0; l < (int)upper.size() - 1; ++l)
     if (R < upper[l]) return l;
@@ -114,7 +121,38 @@ LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned ch
     iv.erase(iv.begin() + best + 1);
   }
   for (size_t k = 0; k < iv.size(); ++k) plan.upper.push_back(k + 1 < iv.size() ? iv[k + 1].first : INFINITY);
+  // blend zones (render.h, LayerPlan): a quarter of the narrower planned
+  // width on each side of the boundary; hard at the in-focus layer's far
+  // edge and where the layer in front holds no radius within the zone below b
+  auto holds_focus = [&](size_t k) { return iv[k].first < 1.f && iv[k].second > -1.f; };
+  for (size_t k = 0; k + 1 < iv.size(); ++k) {
+    float b = iv[k + 1].first;
+    float z = kZoneFraction * std::min(iv[k].second - iv[k].first, iv[k + 1].second - iv[k + 1].first);
+    // the in-focus layer takes no particle from behind it (a background would
+    // bleed over its sharp edges) and gives none of its own to a layer behind;
+    // with the near layer in front of it it blends
+    bool soft = z > 0.f && !holds_focus(k) && (b <= 0.f || !holds_focus(k + 1));
+    if (soft) {
+      long b0 = std::max(0L, (long)std::floor((b - z - lo) / bin)), b1 = (long)std::floor((b - lo) / bin);
+      bool near_b = false;
+      for (long q = b0; q < b1 && q < nb && !near_b; ++q) near_b = occ[q] != 0;
+      soft = near_b;
+    }
+    plan.zone.push_back(soft ? z : 0.f);
+  }
   return plan;
+}
+
+int LayerPlan::zone_of(float R, int own, float* wfront) const {
+  for (int k = std::max(0, own - 1); k <= own && k < (int)zone.size(); ++k) {
+    float b = upper[k], z = zone[k];
+    if (z > 0.f && R > b - z && R < b + z) {
+      *wfront = std::clamp((b + z - R) / (2.f * z), 0.f, 1.f);
+      return k;
+    }
+  }
+  *wfront = 1.f;
+  return -1;
 }
 
 namespace {
@@ -427,8 +465,81 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
   });
 }
 
+// Soft layer edges (render.h, LayerPlan; docs/renderer.md): every particle
+// of grid 0 (the pixels, padding included; not the hidden-background, split
+// or behind particles of grid 1) within the blend zone of the boundary between
+// layers l and l + 1 lies in both: in the front layer l with the fraction wf
+// of its colour and alpha (wf from 1 to 0 across the zone), in the back layer
+// l + 1 whole, for what the front share hides is its own surface continuing
+// behind it (a highlight lends at most kFillCap times its alpha there, as to
+// the fill).  The piece in the other layer is one more particle with the same
+// sprite on one more grid, allocated only when some particle is in a zone; its
+// radius is clamped to the boundary where it would otherwise lie nearer focus
+// than its layer (that layer's level of detail stays as planned).
+
+void add_soft_shares(Particles& P, const float* guide, const LayerPlan& plan, int threads, RenderStats& st) {
+  bool any = false;
+  for (float z : plan.zone) any |= z > 0.f;
+  if (!any) return;
+  const size_t np = (size_t)P.pw * P.ph;
+  std::vector<int> zone(np, -1);
+  std::vector<float> wfront(np, 1.f);
+  std::vector<long> rows(P.ph, 0);
+  parallel_for(P.ph, threads, [&](int gy, int) {
+    for (int gx = 0; gx < P.pw; ++gx) {
+      size_t p = (size_t)gy * P.pw + gx;
+      if (P.nrm[p] == 0.f) continue;
+      const float* c = &P.col[4 * p];
+      if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f) continue;
+      zone[p] = plan.zone_of(P.geo[4 * p], P.lay[p], &wfront[p]);
+      rows[gy] += zone[p] >= 0;
+    }
+  });
+  long n = 0;
+  for (long v : rows) n += v;
+  st.soft = n;
+  if (n == 0) return;
+  const size_t base = np * P.ngrids;
+  P.ngrids += 1;
+  P.col.resize(4 * np * P.ngrids, 0.f);
+  P.geo.resize(4 * np * P.ngrids, 0.f);
+  P.nrm.resize(np * P.ngrids, 0.f);
+  P.lay.resize(np * P.ngrids, 0);
+  parallel_for(P.ph, threads, [&](int gy, int) {
+    for (int gx = 0; gx < P.pw; ++gx) {
+      size_t p = (size_t)gy * P.pw + gx, q = base + p;
+      const int k = zone[p];
+      if (k < 0) continue;
+      const float wf = wfront[p], b = plan.upper[k];
+      float* c = &P.col[4 * p];
+      // the guide (the beauty, for colour passes) decides the cap; it scales
+      // this colour set linearly, so colour passes still add up
+      const int x = std::clamp(gx - P.pad, 0, P.w - 1), y = std::clamp(gy - P.pad, 0, P.h - 1);
+      const float* g = guide + 4 * ((size_t)y * P.w + x);
+      const float cap = kFillCap * std::max(g[3], 0.f);
+      float front[4], back[4];
+      for (int j = 0; j < 4; ++j) {
+        front[j] = wf * c[j];
+        float lent = (j < 3 && g[j] > cap && g[j] > 0.f) ? c[j] * (cap / g[j]) : c[j];
+        back[j] = (1.f - wf) * c[j] + wf * lent;
+      }
+      const bool own_front = P.lay[p] == k;
+      for (int j = 0; j < 4; ++j) {
+        P.col[4 * p + j] = own_front ? front[j] : back[j];
+        P.col[4 * q + j] = own_front ? back[j] : front[j];
+      }
+      for (int j = 0; j < 4; ++j) P.geo[4 * q + j] = P.geo[4 * p + j];
+      float& Rq = P.geo[4 * q];
+      if (own_front && b > 0.f) Rq = std::max(Rq, b);    // a far back layer keeps its smallest radius
+      if (!own_front && b <= 0.f) Rq = std::min(Rq, b);  // a near front layer keeps its smallest |R|
+      P.nrm[q] = 1.f;
+      P.lay[q] = own_front ? k + 1 : k;
+    }
+  });
+}
+
 Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int max_layers, int threads,
-                  bool fill_hidden, bool snap_edges, RenderStats& st) {
+                  bool fill_hidden, bool snap_edges, bool soft_layers, RenderStats& st) {
   Particles P;
   P.w = in.width;
   P.h = in.height;
@@ -535,6 +646,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   for (size_t i = 0; i < es.on.size(); ++i)
     if (es.on[i]) { Rall.push_back(es.secR[i]); vall.push_back(1); }
   LayerPlan plan = plan_layers(Rall, vall, std::min(max_layers, BK_MAX_LAYERS));
+  if (!soft_layers) plan.zone.assign(plan.zone.size(), 0.f);  // every boundary hard
   P.nlayers = plan.count();
   st.layers = P.nlayers;
   st.layer_upper = plan.upper;
@@ -584,6 +696,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   for (unsigned char v : es.on) any_split |= v != 0;
   if ((fill_hidden && P.nlayers > 1) || any_split)
     add_hidden_background(P, rgba, guide, R, valid, plan, threads, fill_hidden && P.nlayers > 1, es, st);
+  if (soft_layers) add_soft_shares(P, guide, plan, threads, st);
   return P;
 }
 
@@ -1006,7 +1119,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   cam.validate();
   lens.validate("lens");
   Particles P = prepare(in, cam, lens, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
-                        opt.snap_edges, st);
+                        opt.snap_edges, opt.soft_layers, st);
   P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
   build_levels(P, opt.exact ? 0.f : opt.detail, thread_count(opt.threads), st);
   double t1 = now_ms();

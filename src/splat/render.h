@@ -16,10 +16,25 @@ class ClRuntime;
 // layer starting at the first occupied radius a spans max(2 px, 0.5 |a|);
 // empty ranges make no layer; more than max_layers merge the narrowest
 // neighbours.  `upper[l]` is the exclusive upper bound of layer l.
+//
+// Soft assignment (docs/renderer.md, "Soft layer edges"): `zone[l]` is the
+// half-width in R of the blend zone around the boundary b = upper[l] between
+// layers l and l + 1 (0: a hard boundary): a quarter of the narrower of the
+// two layers' planned widths, so a particle is in at most one zone.  A
+// particle in (b - zone, b + zone) lies in the front layer l with the
+// fraction wf = (b + zone - R) / (2 zone) of itself and whole in the back
+// layer l + 1 (zone_of; render.cpp, add_soft_shares).  Hard: the far edge of
+// the layer that holds focus (|R| < 1), and a boundary where the layer in
+// front holds no radius within the zone below b (a jump in depth, not a
+// continuous surface).
 struct LayerPlan {
   std::vector<float> upper;
+  std::vector<float> zone;  // count() - 1 entries
   int count() const { return (int)upper.size(); }
   int layer_of(float R) const;
+  // The boundary whose blend zone holds a particle at R of layer `own`, and
+  // its front-layer fraction *wfront; -1 (and 1) outside every zone.
+  int zone_of(float R, int own, float* wfront) const;
 };
 LayerPlan plan_layers(const std::vector<float>& signed_radius, const std::vector<unsigned char>& valid,
                       int max_layers);
@@ -46,6 +61,11 @@ struct RenderOptions {
   // Give each pixel at a depth edge the depth of the side its colour belongs
   // to (antialiased depth, one-sample depth under antialiased colour).
   bool snap_edges = true;
+  // Soft layer edges (docs/renderer.md): particles within a blend zone at a
+  // boundary between two depth layers give a share of themselves to the
+  // neighbouring layer, so a continuous depth ramp shows no seam.  false: each
+  // particle belongs to exactly one layer (`--hard-layers`).
+  bool soft_layers = true;
 };
 
 struct RenderStats {
@@ -61,6 +81,7 @@ struct RenderStats {
   long lod_particles = 0;       // merged particles of the coarse levels
   long lod_highlights = 0;      // highlights of coarse layers kept at full resolution
   long behind = 0;              // particles of the surface behind (FrameInput::behind_rgba)
+  long soft = 0;                // shares given to a neighbouring layer (soft layer edges)
   double max_radius = 0;
   double ms_prepare = 0, ms_norm = 0, ms_lod = 0, ms_gather = 0, ms_total = 0;
 };
