@@ -433,6 +433,22 @@ TEST(Layers, SoftEdgesRemoveSeamsOnARecedingPlane) {
   EXPECT_LT(soft.band, 0.85 * hard.band);
   EXPECT_LT(std::fabs(soft.bias), 0.6 * std::fabs(hard.bias));
   EXPECT_LT(soft.elsewhere, 1.05 * hard.elsewhere);
+  // a highlight in a zone is an object, not the continuing surface: it stays
+  // in its own layer (one share fewer, nothing else changes)
+  {
+    const int w = 240, h = 200;
+    Camera cam = bt::artist_camera();
+    cam.max_radius = 64;
+    bt::Frame f = receding_plane(cam, w, h);
+    RenderOptions o;
+    o.path = RenderOptions::Path::Cpu;
+    RenderStats a, b;
+    render_frame(f.input(), cam, Lens(), o, &a);
+    int yb = (int)std::lround((36.0 - 12.1) / 54.0 * h - 0.5);  // the boundary near R = 12.1 px
+    f.set(120, yb, 50.0f, 40.0f, 30.0f, f.z[(size_t)yb * w + 120]);
+    render_frame(f.input(), cam, Lens(), o, &b);
+    EXPECT_EQ(b.soft, a.soft - 1);
+  }
   // the share grid renders the same on the OpenCL path (CpuVsOpenCL's tolerance)
   SeamError cl = seam_error(true, true);
   double peak = 0;

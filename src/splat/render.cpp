@@ -471,12 +471,15 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
 // layers l and l + 1 lies in both: in the front layer l with the fraction wf
 // of its colour and alpha (wf from 1 to 0 across the zone), in the back layer
 // l + 1 whole, for what the front share hides is its own surface continuing
-// behind it (a highlight lends at most kFillCap times its alpha there, as to
-// the fill).  The piece in the other layer is one more particle with the same
-// sprite on one more grid, allocated only when some particle is in a zone; its
-// radius is clamped to the boundary where it would otherwise lie nearer focus
-// than its layer (that layer's level of detail stays as planned).
-
+// behind it (splitting it wf / 1 - wf instead darkens a continuous surface by
+// wf (1 - wf): two part-covering layers composite "over" to less than one).
+// A highlight (a channel above kFillCap times its alpha, by the guide) is an
+// object, not a continuing surface, and stays in its own layer.  The piece in
+// the other layer is one more particle with the same sprite on one more grid,
+// allocated only when some particle is in a zone; its radius is clamped to the
+// boundary where it would otherwise lie nearer focus than its layer's (so
+// that layer's level of detail stays as planned; at most the zone's width,
+// a twelfth of the radius on the far side).
 void add_soft_shares(Particles& P, const float* guide, const LayerPlan& plan, int threads, RenderStats& st) {
   bool any = false;
   for (float z : plan.zone) any |= z > 0.f;
@@ -491,6 +494,12 @@ void add_soft_shares(Particles& P, const float* guide, const LayerPlan& plan, in
       if (P.nrm[p] == 0.f) continue;
       const float* c = &P.col[4 * p];
       if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f) continue;
+      // a highlight (a channel above kFillCap times its alpha, as the guide
+      // says) is an object, not a surface that continues: it stays hard
+      const int x = std::clamp(gx - P.pad, 0, P.w - 1), y = std::clamp(gy - P.pad, 0, P.h - 1);
+      const float* g = guide + 4 * ((size_t)y * P.w + x);
+      const float cap = kFillCap * std::max(g[3], 0.f);
+      if (g[0] > cap || g[1] > cap || g[2] > cap) continue;
       zone[p] = plan.zone_of(P.geo[4 * p], P.lay[p], &wfront[p]);
       rows[gy] += zone[p] >= 0;
     }
@@ -511,17 +520,11 @@ void add_soft_shares(Particles& P, const float* guide, const LayerPlan& plan, in
       const int k = zone[p];
       if (k < 0) continue;
       const float wf = wfront[p], b = plan.upper[k];
-      float* c = &P.col[4 * p];
-      // the guide (the beauty, for colour passes) decides the cap; it scales
-      // this colour set linearly, so colour passes still add up
-      const int x = std::clamp(gx - P.pad, 0, P.w - 1), y = std::clamp(gy - P.pad, 0, P.h - 1);
-      const float* g = guide + 4 * ((size_t)y * P.w + x);
-      const float cap = kFillCap * std::max(g[3], 0.f);
+      const float* c = &P.col[4 * p];
       float front[4], back[4];
       for (int j = 0; j < 4; ++j) {
         front[j] = wf * c[j];
-        float lent = (j < 3 && g[j] > cap && g[j] > 0.f) ? c[j] * (cap / g[j]) : c[j];
-        back[j] = (1.f - wf) * c[j] + wf * lent;
+        back[j] = c[j];
       }
       const bool own_front = P.lay[p] == k;
       for (int j = 0; j < 4; ++j) {

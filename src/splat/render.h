@@ -23,7 +23,8 @@ class ClRuntime;
 // two layers' planned widths, so a particle is in at most one zone.  A
 // particle in (b - zone, b + zone) lies in the front layer l with the
 // fraction wf = (b + zone - R) / (2 zone) of itself and whole in the back
-// layer l + 1 (zone_of; render.cpp, add_soft_shares).  Hard: the far edge of
+// layer l + 1 (zone_of; render.cpp, add_soft_shares; highlights stay in their
+// own layer).  Hard: the far edge of
 // the layer that holds focus (|R| < 1), and a boundary where the layer in
 // front holds no radius within the zone below b (a jump in depth, not a
 // continuous surface).
