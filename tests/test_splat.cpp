@@ -442,6 +442,7 @@ TEST(Layers, SoftEdgesRemoveSeamsOnARecedingPlane) {
     bt::Frame f = receding_plane(cam, w, h);
     RenderOptions o;
     o.path = RenderOptions::Path::Cpu;
+    o.soft_layers = true;
     RenderStats a, b;
     render_frame(f.input(), cam, Lens(), o, &a);
     int yb = (int)std::lround((36.0 - 12.1) / 54.0 * h - 0.5);  // the boundary near R = 12.1 px
@@ -457,6 +458,9 @@ TEST(Layers, SoftEdgesRemoveSeamsOnARecedingPlane) {
   for (size_t k = 0; k < soft.img.size(); ++k)
     if (std::fabs(soft.img[k] - cl.img[k]) > 1e-5 * std::fabs(soft.img[k]) + 2e-6 * peak) ++bad;
   EXPECT_EQ(bad, 0u);
+  // and is deterministic run to run
+  SeamError again = seam_error(true);
+  EXPECT_EQ(0, std::memcmp(again.img.data(), soft.img.data(), soft.img.size() * sizeof(float)));
 }
 
 // The blend zones adapt to the layer plan: a quarter of the narrower of the

@@ -76,7 +76,9 @@ class FrameRenderer {
     opt.exact = args.has("--exact");
     opt.fill_hidden = !args.has("--no-fill");
     opt.snap_edges = !args.has("--no-edge-snap");
-    opt.soft_layers = !args.has("--hard-layers");
+    if (args.has("--soft-layers") && args.has("--hard-layers"))
+      throw UsageError("--soft-layers and --hard-layers exclude each other");
+    opt.soft_layers = args.has("--soft-layers");
     opt.span_radius = (float)args.number("--span-radius", 0.5);
     if (!(opt.span_radius >= 0.5f)) throw UsageError("--span-radius must be >= 0.5 px");
     opt.detail = (float)args.number("--detail", RenderOptions{}.detail);
@@ -616,7 +618,8 @@ int cmd_render(int argc, char** argv) {
       {"--layers", "", "N", "most depth layers (default 16; 1 = a plain sum, no occlusion)"},
       {"--exact", "", "", "evaluate every sprite pixel by pixel (O(R^2); the reference for the span path)"},
       {"--no-fill", "", "", "do not fill the background hidden behind nearer layers"},
-      {"--hard-layers", "", "", "give each particle to exactly one depth layer (default: soft edges between neighbouring layers of a continuous depth)"},
+      {"--soft-layers", "", "", "blend particles near a boundary of continuous depth into both layers (closes the layers' seams on a continuous surface; docs/renderer.md)"},
+      {"--hard-layers", "", "", "each particle in exactly one depth layer (the default)"},
       {"--no-edge-snap", "", "", "keep depth-edge pixels (antialiased depth, highlight rims) where the depth puts them"},
       {"--detail", "", "PX", "draw a layer at 1/2, 1/4 ... resolution where its sprites keep a radius of at least PX (default 8; 0 = all at full resolution)"},
       {"--span-radius", "", "PX", "sprites of at least this radius take the span path (default 0.5: all but points)"},

@@ -62,11 +62,12 @@ struct RenderOptions {
   // Give each pixel at a depth edge the depth of the side its colour belongs
   // to (antialiased depth, one-sample depth under antialiased colour).
   bool snap_edges = true;
-  // Soft layer edges (docs/renderer.md): particles within a blend zone at a
-  // boundary between two depth layers give a share of themselves to the
-  // neighbouring layer, so a continuous depth ramp shows no seam.  false: each
-  // particle belongs to exactly one layer (`--hard-layers`).
-  bool soft_layers = true;
+  // Soft layer edges (docs/renderer.md, `--soft-layers`): particles within a
+  // blend zone at a boundary of continuous depth between two layers lie in
+  // both, so the layers' seams on a continuous surface close.  Off by
+  // default: against the ray-traced references it measures no better
+  // (docs/renderer.md); false: each particle belongs to exactly one layer.
+  bool soft_layers = false;
 };
 
 struct RenderStats {
