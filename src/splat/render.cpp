@@ -204,6 +204,29 @@ struct EdgeSplit {
 // surface, a ghost between the two in brightness.  Returns how many changed.
 constexpr float kEdgeGap = 1.5f;
 
+// Whether any pixel sits at a depth edge (its 3x3 neighbourhood's radii
+// spread by more than kEdgeGap): a frame without one needs no edge analysis.
+bool any_depth_edge(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
+                    int threads) {
+  std::vector<unsigned char> row(h, 0);
+  parallel_for(h, threads, [&](int y, int) {
+    for (int x = 0; x < w && !row[y]; ++x) {
+      size_t i = (size_t)y * w + x;
+      if (!valid[i]) continue;
+      float lo = R[i], hi = R[i];
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          int qx = x + dx, qy = y + dy;
+          if (qx < 0 || qy < 0 || qx >= w || qy >= h || !valid[(size_t)qy * w + qx]) continue;
+          lo = std::min(lo, R[(size_t)qy * w + qx]);
+          hi = std::max(hi, R[(size_t)qy * w + qx]);
+        }
+      if (hi - lo > kEdgeGap) row[y] = 1;
+    }
+  });
+  return std::find(row.begin(), row.end(), 1) != row.end();
+}
+
 long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vector<unsigned char>& valid, int w,
                       int h, int threads, EdgeSplit& es) {
   std::vector<float> out(R);
@@ -606,7 +629,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   const float* guide = in.guide ? in.guide : rgba;
   EdgeSplit es;
   std::vector<float> gprim;  // the guide's own near parts, when it is another colour set
-  if (snap_edges) {
+  if (snap_edges && any_depth_edge(R, valid, P.w, P.h, threads)) {
     st.snapped = snap_edge_depths(guide, R, valid, P.w, P.h, threads, es);
     if (in.guide) {
       // the same split, as per-channel fractions of the guide, applied to this colour set
@@ -883,10 +906,11 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
         o.lay.push_back(sl);
       };
       std::vector<unsigned char> split(acc.size(), 0);
+      bool any_split = false;
       for (size_t i = 0; i < acc.size(); ++i) {
         const Acc& a = acc[i];
         if (a.n == 0) continue;
-        if (a.n > 1 && a.rmax - a.rmin > (float)B) { split[i] = 1; continue; }
+        if (a.n > 1 && a.rmax - a.rmin > (float)B) { split[i] = 1; any_split = true; continue; }
         float c[4] = {(float)a.c[0], (float)a.c[1], (float)a.c[2], (float)a.c[3]};
         double fx = a.ex / a.e, fy = a.ey / a.e;
         float g4[4];
@@ -896,10 +920,11 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
         g4[1] = sq;
         emit(c, g4, fx, fy, (int)(i % Lv.nslots));
       }
-      members([&](size_t p, int x, int y) {
-        size_t i = (size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]];
-        if (split[i]) emit(&P.col[4 * p], &P.geo[4 * p], x + 0.5, y + 0.5, slot[P.lay[p]]);
-      });
+      if (any_split)
+        members([&](size_t p, int x, int y) {
+          size_t i = (size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]];
+          if (split[i]) emit(&P.col[4 * p], &P.geo[4 * p], x + 0.5, y + 0.5, slot[P.lay[p]]);
+        });
     });
     Lv.rowstart.assign(nby + 1, 0);
     for (int r = 0; r < nby; ++r) Lv.rowstart[r + 1] = Lv.rowstart[r] + (int)rows[r].lay.size();
