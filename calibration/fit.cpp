@@ -99,19 +99,60 @@ struct Prepared {
   float L[BK_L_NORMALS + 2 * BK_MAX_BLADES];
   float P[BK_P_SIZE];
   double cx, cy, R, bg, A, se;
+  double sg = 0, rl = 0;  // Gaussian edge sigma, the light's own image radius (px)
+  double reach = 0;       // |e| beyond which the edge is 0 or 1
   float s = 1.f, ex = 1.f, ey = 0.f;
   int sign = 1;
 };
 
+// ---- the edge: a straight outline seen through the light's own image (a
+// uniform disc of radius rl), the pixel's box (width 1) and a Gaussian (sigma):
+// E(e) = P(S + B + G <= e), S the 1D projection of the disc (a semicircle
+// density), B uniform on [-1/2, 1/2], G ~ N(0, sigma^2).
+
+// antiderivative of the semicircle CDF, in units of rl: J(-1) = 0, J(1) = 1
+inline double semi_J(double u) {
+  const double q = std::sqrt(std::max(0.0, 1 - u * u));
+  return 0.5 * u + (-(1 - u * u) * q / 3 + u * std::asin(u) + q) / M_PI;
+}
+// int_{-inf}^{t} F_S, F_S the CDF of the semicircle of radius rl (a step at rl = 0)
+inline double semi_I(double t, double rl) {
+  if (rl < 1e-4) return t > 0 ? t : 0.0;
+  if (t <= -rl) return 0.0;
+  if (t >= rl) return t;
+  return rl * semi_J(t / rl);
+}
+// CDF of S + B
+inline double edge_sb(double x, double rl) { return semi_I(x + 0.5, rl) - semi_I(x - 0.5, rl); }
+
+// Gauss-Hermite nodes and weights (n = 12, weight exp(-x^2); weights / sqrt(pi))
+const double kGHx[6] = {0.31424037625435911, 0.94778839124016375, 1.5976826351526048,
+                        2.2795070805010599, 3.0206370251208896, 3.8897248978697819};
+const double kGHw[6] = {0.57013523626247958 / 1.7724538509055160, 0.26049231026416113 / 1.7724538509055160,
+                        0.051607985615883930 / 1.7724538509055160, 0.0039053905846290589 / 1.7724538509055160,
+                        8.5736870435878587e-05 / 1.7724538509055160, 2.6585516843563016e-07 / 1.7724538509055160};
+
+inline double edge_cdf(double e, double rl, double sg) {
+  if (sg < 1e-4) return edge_sb(e, rl);
+  double acc = 0;
+  const double k = M_SQRT2 * sg;
+  for (int i = 0; i < 6; ++i) acc += kGHw[i] * (edge_sb(e - k * kGHx[i], rl) + edge_sb(e + k * kGHx[i], rl));
+  return acc;
+}
+
 //   g: cx, cy, R, bg, A, sigma;  sq: s, angle (free squeeze) or null;
 //   prof: profile params;  ap: rotation (rad), curvature;  cat: k, gamma
 void prepare(const Config& c, const Geometry& geo, int sign, const double* g, const double* sq, const double* prof,
-             const double* ap, const double* cat, Prepared* m) {
+             const double* ap, const double* cat, const double* light, Prepared* m) {
   fill_aperture(c.blades, ap ? ap[0] : 0, ap ? ap[1] : 0, cat ? cat[0] : 0, cat ? cat[1] : 2, m->L);
   fill_record(c, prof, m->P);
   m->cx = g[0], m->cy = g[1], m->R = std::max(0.3, g[2]), m->bg = g[3], m->A = g[4];
   const double sig = std::max(0.0, g[5]);
-  m->se = std::sqrt(sig * sig + 1.0 / 12.0);  // blur + the pixel's box filter
+  m->sg = sig;
+  m->rl = light ? std::max(0.0, light[0]) : 0.0;
+  // the total blur's standard deviation: Gaussian, the light's disc (rl^2 / 4), the pixel's box
+  m->se = std::sqrt(sig * sig + m->rl * m->rl / 4 + 1.0 / 12.0);
+  m->reach = m->rl + 0.5 + 5.5 * sig + 1e-6;
   m->sign = sign;
   m->s = 1.f, m->ex = 1.f, m->ey = 0.f;
   if (c.field == 2 && sq) {
@@ -137,8 +178,8 @@ inline double eval_prepared(const Prepared& m, double x, double y) {
   const double d = std::hypot((double)dx, (double)dy);
   // signed distance to the outline along the ray from the centre, pixels
   const double e = rho > 1e-6f ? d * (1.0 - rho) / rho : 1e3;
-  if (e < -6 * m.se) return m.bg;
-  const double edge = 0.5 * std::erfc(-e / (M_SQRT2 * m.se));
+  if (e <= -m.reach) return m.bg;
+  const double edge = e >= m.reach ? 1.0 : edge_cdf(e, m.rl, m.sg);
   // the blur acts on the profile too (a finite light, the pixel's box):
   // a three-point radial average with the blur's variance, 2 delta^2 / 3 = se^2
   const float rc = rho < 1.f ? rho : 1.f;
@@ -149,9 +190,9 @@ inline double eval_prepared(const Prepared& m, double x, double y) {
 }
 
 double eval_model(const Config& c, const Geometry& geo, int sign, double x, double y, const double* g,
-                  const double* sq, const double* prof, const double* ap, const double* cat) {
+                  const double* sq, const double* prof, const double* ap, const double* cat, const double* light) {
   Prepared m;
-  prepare(c, geo, sign, g, sq, prof, ap, cat, &m);
+  prepare(c, geo, sign, g, sq, prof, ap, cat, light, &m);
   return eval_prepared(m, x, y);
 }
 
@@ -180,6 +221,8 @@ struct State {
   std::vector<double> prof[2];  // far, near
   double ap[2] = {0, 0.2};
   double cat[2] = {0, 2};
+  double light[2] = {0.8, 0.8};  // the light's own image radius (px), far, near
+  bool light_fixed = false;
 };
 
 // One disc: every pixel of its window is a residual.  The robust loss is
@@ -193,7 +236,7 @@ struct DiscCost {
   double clip;
   int nprof;
   double huber;
-  // parameter order: g, [sq], [prof], [ap], [cat]
+  // parameter order: g, [sq], [prof], [ap], [cat], light
   bool operator()(double const* const* par, double* r) const {
     int i = 0;
     const double* g0 = par[i++];
@@ -201,10 +244,11 @@ struct DiscCost {
     const double* prof = nprof > 0 ? par[i++] : nullptr;
     const double* ap = cfg->blades ? par[i++] : nullptr;
     const double* cat = cfg->field == 1 ? par[i++] : nullptr;
+    const double* light = par[i++];
     double g[6] = {g0[0] + d->ref_x, g0[1] + d->ref_y, g0[2], g0[3], g0[4], g0[5]};
     ceres::HuberLoss loss(huber);
     Prepared pm;
-    prepare(*cfg, *geo, d->sign, g, sq, prof, ap, cat, &pm);
+    prepare(*cfg, *geo, d->sign, g, sq, prof, ap, cat, light, &pm);
     for (size_t k = 0; k < d->px.size(); ++k) {
       const Pixel& p = d->px[k];
       double m = eval_prepared(pm, p.x, p.y);
@@ -352,6 +396,7 @@ Solved solve(State& st, const Geometry& geo, const std::vector<Photo>& photos, c
   for (auto& d : st.discs) has_sign[d.sign < 0] = true;
   static const Pixel dummy{};
   (void)dummy;
+  bool light_used[2] = {false, false};
   for (auto& d : st.discs) {
     int pi = (c.two && d.sign < 0) ? 1 : 0;
     const double clip = photos[d.photo].clip;
@@ -365,6 +410,7 @@ Solved solve(State& st, const Geometry& geo, const std::vector<Photo>& photos, c
       if (np > 0) steps.push_back(std::vector<double>(np, 1e-3)), pb.push_back(st.prof[pi].data());
       if (c.blades) steps.push_back({2e-4, 1e-3}), pb.push_back(st.ap);
       if (c.field == 1) steps.push_back({1e-3, 1e-3}), pb.push_back(st.cat);
+      steps.push_back({0.005}), pb.push_back(&st.light[pi]);
       auto* f = new DiscCostFn(DiscCost{&st.cfg, &geo, &d, clip, np, robust ? 3.0 : 0.0}, steps);
       problem->AddResidualBlock(f, nullptr, pb);
       out.n += (long)d.px.size();
@@ -374,6 +420,13 @@ Solved solve(State& st, const Geometry& geo, const std::vector<Photo>& photos, c
     problem->SetParameterLowerBound(d.g, 5, 0.0);
     problem->SetParameterUpperBound(d.g, 5, 0.5 * d.g[2] + 1);
     out.k += 6;
+    if (!light_used[pi]) {
+      light_used[pi] = true;
+      problem->SetParameterLowerBound(&st.light[pi], 0, 0.0);
+      problem->SetParameterUpperBound(&st.light[pi], 0, 4.0);
+      if (st.light_fixed) problem->SetParameterBlockConstant(&st.light[pi]);
+      else out.k += 1;
+    }
     if (c.field == 2) {
       problem->SetParameterLowerBound(d.sq, 0, 0.25);
       problem->SetParameterUpperBound(d.sq, 0, 1.0);
@@ -579,7 +632,12 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
   st.cfg.two = has_sign[0] && has_sign[1];
   default_profile(st.cfg, st.prof[0]);
   default_profile(st.cfg, st.prof[1]);
+  // the first, unweighted fit with a point light (rl = 0: an erf edge on the pixel box)
+  st.light[0] = st.light[1] = 0.0;
+  st.light_fixed = true;
   Solved base = solve(st, geo, photos, opt, false);
+  st.light[0] = st.light[1] = 0.8;
+  st.light_fixed = false;
   if (!base.converged) throw Error("the solver did not converge on the baseline model (flat circle)");
   {
     // noise model from the residuals, binned by the model value
@@ -589,7 +647,8 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
         if (p.sat) continue;
         double ga[6];
         abs_g(d, ga);
-        double m = eval_model(st.cfg, geo, d.sign, p.x, p.y, ga, d.sq, st.prof[0].data(), st.ap, st.cat) - d.g[3];
+        double m = eval_model(st.cfg, geo, d.sign, p.x, p.y, ga, d.sq, st.prof[0].data(), st.ap, st.cat,
+                              &st.light[st.cfg.two && d.sign < 0]) - d.g[3];
         double r2 = std::pow(p.v - m - d.g[3], 2);
         m = std::max(0.0, m);
         s0 += 1, s1 += m, s2 += m * m, t0 += r2, t1 += r2 * m;
@@ -606,7 +665,7 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
         double ga[6];
         abs_g(d, ga);
         double m = std::max(0.0, eval_model(st.cfg, geo, d.sign, p.x, p.y, ga, d.sq, st.prof[0].data(), st.ap,
-                                            st.cat) - d.g[3]);
+                                            st.cat, &st.light[st.cfg.two && d.sign < 0]) - d.g[3]);
         p.w = 1.0 / std::sqrt(read2 + gain * m);
       }
     if (opt.verbose) std::fprintf(stderr, "  noise model: read %.4g, gain %.4g\n", std::sqrt(read2), gain);
@@ -811,6 +870,7 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
     DiscFit& f = res.discs[i];
     f.sign = d.sign;
     f.photo = d.photo;
+    f.light = st.light[st.cfg.two && d.sign < 0];
     if (st.cfg.field == 2) f.squeeze = d.sq[0], f.angle = d.sq[1];
     else if (st.cfg.field == 1) {
       double px = d.g[0] + d.ref_x - geo.ocx, py = -(d.g[1] + d.ref_y - geo.ocy), r = std::hypot(px, py);
@@ -849,7 +909,8 @@ double model_value(const FitResult& r, const DiscFit& d, const Photo& ph, double
   double sq[2] = {d.squeeze, d.angle};
   double ap[2] = {l.rotation_deg * M_PI / 180, l.curvature};
   double cat[2] = {0, 2};
-  return eval_model(c, geo, d.sign, x, y, g, sq, prof.data(), ap, cat);
+  double light[1] = {d.light};
+  return eval_model(c, geo, d.sign, x, y, g, sq, prof.data(), ap, cat, light);
 }
 
 std::vector<double> normalised_profile(const Profile& p, int bins) {

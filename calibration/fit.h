@@ -90,6 +90,7 @@ struct Candidate {
 struct DiscFit {
   double cx, cy, radius, squeeze, angle, background, scale, sigma;
   double se_cx = 0, se_cy = 0, se_radius = 0;
+  double light = 0;                 // the light's own image radius (px, shared per side)
   int sign = +1;
   int photo = 0;
 };

@@ -7,6 +7,7 @@
 #include <OpenImageIO/imageio.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <cstdio>
 #include <map>
 #include <memory>
@@ -236,9 +237,13 @@ TEST(Fit, PicksTrueFamilyInSeededTrials) {
                {"rim", "{\"blades\": 5, \"far\": {\"profile\": \"rim\", \"strength\": 1.5, \"width\": 0.25}}",
                 Profile::rim(1.5f, 0.25f), 1, {0, 5}}};
   int flat_right = 0, flat_total = 0, other_right = 0, other_total = 0;
+  const char* env_seeds = std::getenv("BOKEH_FIT_SEEDS");  // more trials for measurement
+  const char* env_only = std::getenv("BOKEH_FIT_CASE");
   for (auto& c : cases) {
+    if (env_only && std::string(env_only) != c.key) continue;
     const Traced& t = trace_scene(c.key, scene_json(c.lens, 3, 2));
-    for (int seed = 1; seed <= c.seeds; ++seed) {
+    const int nseeds = env_seeds ? std::atoi(env_seeds) : c.seeds;
+    for (int seed = 1; seed <= nseeds; ++seed) {
       std::string photo = degrade(t.lum, std::string(c.key) + std::to_string(seed), 100 + seed);
       fit::FitOptions opt;
       opt.blade_candidates = c.blades;
@@ -252,6 +257,10 @@ TEST(Fit, PicksTrueFamilyInSeededTrials) {
       else other_right += ok, ++other_total;
       std::printf("[fit] %s seed %d: chose %s, blades %d, L2 to truth %.4f\n", c.key, seed, family_name(got.family),
                   r.res.lens.blades, l2);
+      std::printf("[fit]   profile BIC:");
+      for (auto& cd : r.res.candidates)
+        if (cd.stage == "profile") std::printf(" %s%s %.1f (k %d)", cd.chosen ? "*" : "", cd.name.c_str(), cd.bic, cd.params);
+      std::printf("\n");
       // the normalised gaussian and rim span about 0.3..2.3: 0.35 rms is the
       // bound measured here for a table standing in for the family
       EXPECT_LT(l2, 0.35) << c.key;
