@@ -204,6 +204,7 @@ struct Pixel {
 struct DiscState {
   double g[6];   // cx - ref_x, cy - ref_y, R, bg, A, sigma
   double ref_x = 0, ref_y = 0;  // the detected centre: g[0..1] are offsets from it (well-scaled numeric steps)
+  double r0 = 1;                // the starting radius
   double sq[2];  // s, angle
   int sign = 1;
   int photo = 0;
@@ -593,6 +594,7 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
     double R = dd.radius * (1 + opt.perturb * (U(rng) > 0 ? 1 : -1));
     d.ref_x = dd.cx;
     d.ref_y = dd.cy;
+    d.r0 = R;
     d.g[0] = opt.perturb * 0.5 * dd.radius * U(rng);
     d.g[1] = opt.perturb * 0.5 * dd.radius * U(rng);
     d.g[2] = R;
@@ -614,6 +616,7 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
   for (auto& d : st.discs) has_sign[d.sign < 0] = true;
   FitResult res;
   res.noise = noise;
+  res.bic_margin = opt.bic_margin;
   auto add_cand = [&](const std::string& stage, const Config& c, const Solved& s, const std::string& name) {
     Candidate cd;
     cd.stage = stage;
@@ -624,6 +627,31 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
     cd.converged = s.converged;
     res.candidates.push_back(cd);
     (void)c;
+  };
+  // The selection rule within a stage: the candidate with the fewest free
+  // parameters whose BIC is within `bic_margin` of the stage's lowest BIC
+  // (a more complex model must win by more than the margin); among equally
+  // complex ones the lower BIC.  Returns the index into `entries`.
+  struct Entry {
+    State s;
+    Solved r;
+    size_t cand;
+  };
+  auto choose = [&](const std::vector<Entry>& entries) -> size_t {
+    double minbic = INFINITY;
+    for (auto& e : entries)
+      if (e.r.converged) minbic = std::min(minbic, e.r.bic);
+    size_t pick = 0;
+    bool have = false;
+    for (size_t i = 0; i < entries.size(); ++i) {
+      const Entry& e = entries[i];
+      if (!e.r.converged || e.r.bic > minbic + opt.bic_margin) continue;
+      if (!have || e.r.k < entries[pick].r.k || (e.r.k == entries[pick].r.k && e.r.bic < entries[pick].r.bic))
+        pick = i, have = true;
+    }
+    for (auto& e : entries) res.candidates[e.cand].delta_bic = e.r.bic - minbic;
+    res.candidates[entries[pick].cand].chosen = true;
+    return pick;
   };
 
   // 1. the baseline: flat circle, no field deformation; unweighted start, then
@@ -682,32 +710,34 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
       double q = std::hypot(d.ref_x - geo.ocx, d.ref_y - geo.ocy) / geo.halfdiag;
       qmin = std::min(qmin, q), qmax = std::max(qmax, q);
     }
+    std::vector<Entry> ent;
     add_cand("field", st.cfg, base, "none");
-    size_t chosen = res.candidates.size() - 1;
+    ent.push_back({st, base, res.candidates.size() - 1});
     if (st.discs.size() >= 3 && qmax - qmin > 0.25 && qmax > 0.4) {
       State s1 = best;
       s1.cfg.field = 1;
       s1.cat[0] = 0.2, s1.cat[1] = 2.0;
       Solved r = solve(s1, geo, photos, opt, true);
       add_cand("field", s1.cfg, r, "cats_eye");
-      if (r.converged && r.bic < bests.bic) best = s1, bests = r, chosen = res.candidates.size() - 1;
+      ent.push_back({s1, r, res.candidates.size() - 1});
     }
     {
       State s2 = st;
       s2.cfg.field = 2;
       Solved r = solve(s2, geo, photos, opt, true);
       add_cand("field", s2.cfg, r, "free squeeze");
-      if (r.converged && r.bic < bests.bic) best = s2, bests = r, chosen = res.candidates.size() - 1;
+      ent.push_back({s2, r, res.candidates.size() - 1});
     }
-    res.candidates[chosen].chosen = true;
+    size_t k = choose(ent);
+    best = ent[k].s, bests = ent[k].r;
   }
   // 3. aperture: circle, then polygons
   {
     State base_ap = best;
     Solved base_s = bests;
-    size_t first = res.candidates.size();
+    std::vector<Entry> ent;
     add_cand("aperture", base_ap.cfg, base_s, "circle");
-    size_t chosen = first;
+    ent.push_back({base_ap, base_s, res.candidates.size() - 1});
     for (int n : opt.blade_candidates) {
       if (n == 0) continue;
       State s = base_ap;
@@ -716,16 +746,17 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
       s.ap[1] = 0.1;
       Solved r = solve(s, geo, photos, opt, true);
       add_cand("aperture", s.cfg, r, s.cfg.aperture_name());
-      if (r.converged && r.bic < bests.bic) best = s, bests = r, chosen = res.candidates.size() - 1;
+      ent.push_back({s, r, res.candidates.size() - 1});
     }
-    res.candidates[chosen].chosen = true;
+    size_t k = choose(ent);
+    best = ent[k].s, bests = ent[k].r;
   }
   // 4. profile: flat, the parametric families, tables with few then more knots
   {
     State base_p = best;
-    size_t first = res.candidates.size();
+    std::vector<Entry> ent;
     add_cand("profile", base_p.cfg, bests, "flat");
-    size_t chosen = first;
+    ent.push_back({base_p, bests, res.candidates.size() - 1});
     std::vector<Config> fams;
     for (ProfileFamily f : {ProfileFamily::Gaussian, ProfileFamily::RampUp, ProfileFamily::RampDown,
                             ProfileFamily::Donut, ProfileFamily::Rim}) {
@@ -751,9 +782,34 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
       default_profile(c, s.prof[0]);
       default_profile(c, s.prof[1]);
       Solved r = solve(s, geo, photos, opt, true);
+      // a second start: the flat fit may have traded the profile for a wide
+      // blur and a small radius (a centre-bright disc); restart from the
+      // starting radius with a sharp edge and keep the better optimum
+      // (the first table), or from the previous table's optimum resampled
+      // to this knot count (the nested models: few knots, then more)
+      {
+        State s2 = base_p;
+        s2.cfg = c;
+        default_profile(c, s2.prof[0]);
+        default_profile(c, s2.prof[1]);
+        if (std::isfinite(best_table_bic)) {
+          s2 = best_table;
+          s2.cfg = c;
+          for (int side = 0; side < 2; ++side) {
+            Profile pt = make_profile(best_table.cfg, best_table.prof[side].data());
+            s2.prof[side].assign(c.knots, 1.0);
+            for (int i = 0; i < c.knots; ++i) s2.prof[side][i] = pt.eval((float)i / (c.knots - 1));
+          }
+        } else {
+          for (auto& d : s2.discs) d.g[2] = d.r0, d.g[5] = 0.5;
+          s2.light[0] = s2.light[1] = 0.8;
+        }
+        Solved r2 = solve(s2, geo, photos, opt, true);
+        if (r2.converged && (!r.converged || r2.bic < r.bic)) s = s2, r = r2;
+      }
       add_cand("profile", s.cfg, r, s.cfg.profile_name());
       if (r.converged && r.bic < best_table_bic) best_table = s, best_table_bic = r.bic;
-      if (r.converged && r.bic < bests.bic) best = s, bests = r, chosen = res.candidates.size() - 1;
+      ent.push_back({s, r, res.candidates.size() - 1});
     }
     for (const Config& c : fams) {
       if (c.fam == ProfileFamily::Table) continue;
@@ -773,9 +829,10 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
       }
       Solved r = solve(s, geo, photos, opt, true);
       add_cand("profile", s.cfg, r, s.cfg.profile_name());
-      if (r.converged && r.bic < bests.bic) best = s, bests = r, chosen = res.candidates.size() - 1;
+      ent.push_back({s, r, res.candidates.size() - 1});
     }
-    res.candidates[chosen].chosen = true;
+    size_t k = choose(ent);
+    best = ent[k].s, bests = ent[k].r;
   }
   // 5. the chosen model once more, keeping the problem for the covariance
   st = best;
@@ -968,10 +1025,12 @@ std::string result_json(const FitResult& r, const std::vector<Photo>& photos, co
   f["rejected"] = det.rejected.size();
   f["pixels"] = r.pixels;
   f["criterion"] = "BIC = n ln(chi2 / n) + k ln n";
+  f["rule"] = "per stage, the fewest parameters within the margin of the lowest BIC";
+  f["bic_margin"] = r.bic_margin;
   nlohmann::ordered_json cands = nlohmann::ordered_json::array();
   for (auto& c : r.candidates)
     cands.push_back({{"stage", c.stage}, {"model", c.name}, {"params", c.params}, {"chi2", c.cost},
-                     {"bic", c.bic}, {"converged", c.converged}, {"chosen", c.chosen}});
+                     {"bic", c.bic}, {"delta_bic", c.delta_bic}, {"converged", c.converged}, {"chosen", c.chosen}});
   f["candidates"] = cands;
   f["field_model"] = r.field_model;
   nlohmann::ordered_json se;

@@ -74,6 +74,9 @@ struct FitOptions {
   double perturb = 0;              // tests: start radius off by this factor, centre by perturb * R / 2 px
   unsigned seed = 1;
   int max_iterations = 60;
+  // per stage, a model with more free parameters is chosen only when its BIC
+  // is lower by more than this (10: "very strong" evidence, Kass & Raftery)
+  double bic_margin = 10;
   bool verbose = false;
 };
 
@@ -83,6 +86,7 @@ struct Candidate {
   int params = 0;
   double cost = 0;                 // robust chi^2 (2 x Ceres cost)
   double bic = 0;
+  double delta_bic = 0;            // BIC - the stage's lowest BIC
   bool converged = false;
   bool chosen = false;
 };
@@ -100,6 +104,7 @@ struct FitResult {
   std::vector<DiscFit> discs;
   std::vector<Candidate> candidates;
   std::string field_model;          // "none", "cats_eye", "free"
+  double bic_margin = 10;           // the margin the choice used
   long pixels = 0;
   double noise = 0;
   double rms = 0;                   // weighted residual rms of the chosen model

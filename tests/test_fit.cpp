@@ -249,6 +249,7 @@ TEST(Fit, PicksTrueFamilyInSeededTrials) {
       opt.blade_candidates = c.blades;
       opt.perturb = 0.2;
       opt.seed = seed;
+      opt.verbose = std::getenv("BOKEH_FIT_VERBOSE") != nullptr;
       FitRun r = run_fit(photo, opt);
       const Profile& got = r.res.lens.far;
       bool ok = got.family == c.truth.family;
@@ -257,9 +258,9 @@ TEST(Fit, PicksTrueFamilyInSeededTrials) {
       else other_right += ok, ++other_total;
       std::printf("[fit] %s seed %d: chose %s, blades %d, L2 to truth %.4f\n", c.key, seed, family_name(got.family),
                   r.res.lens.blades, l2);
-      std::printf("[fit]   profile BIC:");
+      std::printf("[fit]   profile dBIC:");
       for (auto& cd : r.res.candidates)
-        if (cd.stage == "profile") std::printf(" %s%s %.1f (k %d)", cd.chosen ? "*" : "", cd.name.c_str(), cd.bic, cd.params);
+        if (cd.stage == "profile") std::printf(" %s%s %.1f (k %d)", cd.chosen ? "*" : "", cd.name.c_str(), cd.delta_bic, cd.params);
       std::printf("\n");
       // the normalised gaussian and rim span about 0.3..2.3: 0.35 rms is the
       // bound measured here for a table standing in for the family

@@ -43,6 +43,7 @@ int cmd_fit(int argc, char** argv) {
       {"--max-saturated", "", "F", "reject discs with more than this share of clipped pixels (default 0.3)"},
       {"--blades", "", "N,N,...", "blade counts to try besides the circle (default 5,6,7,8,9)"},
       {"--knots", "", "K,K,...", "tabulated-profile knot counts to try (default 4,8)"},
+      {"--bic-margin", "", "D", "a model with more parameters must lower the BIC by more than D (default 10)"},
   };
   Args args("fit", "bokeh fit PHOTO... -o LENS.json [--transfer srgb|linear|gamma:G] [--dark DARK] "
                    "[--roi X,Y,W,H] [--plot DIAG.png] [--near PHOTO] [--far PHOTO]",
@@ -102,14 +103,18 @@ int cmd_fit(int argc, char** argv) {
       fopt.table_knots.push_back(n);
     }
   }
+  fopt.bic_margin = args.number("--bic-margin", 10);
+  if (!(fopt.bic_margin >= 0)) throw UsageError("--bic-margin: must be >= 0");
   fit::FitResult r = fit::fit_lens(photos, det, fopt);
   // summary
-  std::printf("model selection (BIC = n ln(chi2/n) + k ln n, n = %ld pixels; lower is better):\n", r.pixels);
+  std::printf("model selection (BIC = n ln(chi2/n) + k ln n, n = %ld pixels; per stage the fewest parameters "
+              "within %g of the lowest BIC):\n",
+              r.pixels, r.bic_margin);
   std::string stage;
   for (auto& c : r.candidates) {
     if (c.stage != stage) std::printf("  %s:\n", (stage = c.stage).c_str());
-    std::printf("    %-14s k = %4d  chi2 = %12.1f  BIC = %12.2f%s%s\n", c.name.c_str(), c.params, c.cost, c.bic,
-                c.converged ? "" : "  (did not converge)", c.chosen ? "  <- chosen" : "");
+    std::printf("    %-14s k = %4d  chi2 = %12.1f  BIC = %12.2f  dBIC = %9.2f%s%s\n", c.name.c_str(), c.params, c.cost,
+                c.bic, c.delta_bic, c.converged ? "" : "  (did not converge)", c.chosen ? "  <- chosen" : "");
   }
   std::printf("fitted lens:\n%s\n", lens_to_json(r.lens).c_str());
   for (auto& s : r.std_errors) std::printf("  std error %-16s %.4g\n", s.first.c_str(), s.second);
