@@ -1041,7 +1041,8 @@ std::string result_json(const FitResult& r, const std::vector<Photo>& photos, co
   nlohmann::ordered_json dj = nlohmann::ordered_json::array();
   for (auto& d : r.discs)
     dj.push_back({{"x", d.cx}, {"y", d.cy}, {"radius", d.radius}, {"radius_se", d.se_radius},
-                  {"squeeze", d.squeeze}, {"edge_sigma", d.sigma}, {"near", d.sign < 0}});
+                  {"squeeze", d.squeeze}, {"edge_sigma", d.sigma}, {"light_radius", d.light},
+                  {"near", d.sign < 0}});
   f["disc_fits"] = dj;
   j["fit"] = f;
   return j.dump(2) + "\n";

@@ -166,6 +166,7 @@ TEST(Fit, RecoversBladesRadiusCatsEyeProfile) {
   std::string photo = degrade(t.lum, "lensA", 11);
   fit::FitOptions opt;
   opt.perturb = 0.3;
+  opt.verbose = std::getenv("BOKEH_FIT_VERBOSE") != nullptr;
   FitRun r = run_fit(photo, opt);
   ASSERT_EQ(r.det.discs.size(), 12u);
   const Lens& l = r.res.lens;
@@ -219,11 +220,17 @@ TEST(Fit, RecoversBladesRadiusCatsEyeProfile) {
 }
 
 // The true profile family in seeded trials (different noise and starting
-// guesses per trial).  Flat lenses (circle, 7 blades) must come out flat;
-// for centre-bright and bright-rim lenses the measured share is printed and
-// the chosen profile must stay near the truth (see docs/fit.md: the finite
-// light and the pixel box blur the profile, which a table absorbs better
-// than the exact family, so BIC prefers a table there).
+// guesses per trial), chosen per stage as the fewest parameters within the
+// BIC margin (10) of the lowest BIC.  Measured with BOKEH_FIT_SEEDS=3 (3
+// trials per case; BOKEH_FIT_CASE=key runs one case), the true family in:
+//   flat circle 3 of 3, flat 7 blades 3 of 3, rim (5 blades) 3 of 3,
+//   gaussian 0 of 3 (an 8-knot table wins by dBIC 108-124 over the gaussian;
+//   docs/fit.md, known limits).
+// Before the light's own disc was in the forward model and the margin rule
+// was there: flat circle 0 of 3, flat 7 blades 3 of 3, gaussian 0 of 3, rim
+// 0 of 3 (tables).  The default run (2 + 1 + 1 + 1 trials) asserts the
+// measured share for flat and rim; the gaussian's chosen profile must stay
+// near the truth.
 TEST(Fit, PicksTrueFamilyInSeededTrials) {
   struct Case {
     const char* key;
@@ -231,18 +238,22 @@ TEST(Fit, PicksTrueFamilyInSeededTrials) {
     Profile truth;
     int seeds;
     std::vector<int> blades;
-  } cases[] = {{"flat", "{\"far\": \"flat\"}", Profile::flat(), 2, {0, 7}},
-               {"flat7", "{\"blades\": 7, \"rotation_deg\": 20, \"far\": \"flat\"}", Profile::flat(), 2, {0, 7}},
-               {"gauss", "{\"far\": {\"profile\": \"gaussian\", \"sigma\": 0.45}}", Profile::gaussian(0.45f), 1, {0}},
+    int expect_blades;
+    int min_right;  // of `seeds` trials, the true family at least this often
+  } cases[] = {{"flat", "{\"far\": \"flat\"}", Profile::flat(), 2, {0, 7}, 0, 2},
+               {"flat7", "{\"blades\": 7, \"rotation_deg\": 20, \"far\": \"flat\"}", Profile::flat(), 1, {0, 7}, 7, 1},
+               {"gauss", "{\"far\": {\"profile\": \"gaussian\", \"sigma\": 0.45}}", Profile::gaussian(0.45f), 1, {0}, 0,
+                0},
                {"rim", "{\"blades\": 5, \"far\": {\"profile\": \"rim\", \"strength\": 1.5, \"width\": 0.25}}",
-                Profile::rim(1.5f, 0.25f), 1, {0, 5}}};
-  int flat_right = 0, flat_total = 0, other_right = 0, other_total = 0;
+                Profile::rim(1.5f, 0.25f), 1, {0, 5}, 5, 1}};
   const char* env_seeds = std::getenv("BOKEH_FIT_SEEDS");  // more trials for measurement
   const char* env_only = std::getenv("BOKEH_FIT_CASE");
+  int all_right = 0, all_total = 0;
   for (auto& c : cases) {
     if (env_only && std::string(env_only) != c.key) continue;
     const Traced& t = trace_scene(c.key, scene_json(c.lens, 3, 2));
     const int nseeds = env_seeds ? std::atoi(env_seeds) : c.seeds;
+    int right = 0;
     for (int seed = 1; seed <= nseeds; ++seed) {
       std::string photo = degrade(t.lum, std::string(c.key) + std::to_string(seed), 100 + seed);
       fit::FitOptions opt;
@@ -253,27 +264,25 @@ TEST(Fit, PicksTrueFamilyInSeededTrials) {
       FitRun r = run_fit(photo, opt);
       const Profile& got = r.res.lens.far;
       bool ok = got.family == c.truth.family;
+      right += ok;
       double l2 = profile_l2(got, c.truth);
-      if (c.truth.family == ProfileFamily::Flat) flat_right += ok, ++flat_total;
-      else other_right += ok, ++other_total;
-      std::printf("[fit] %s seed %d: chose %s, blades %d, L2 to truth %.4f\n", c.key, seed, family_name(got.family),
-                  r.res.lens.blades, l2);
+      std::printf("[fit] %s seed %d: chose %s, blades %d, L2 to truth %.4f, light radius %.3f px\n", c.key, seed,
+                  family_name(got.family), r.res.lens.blades, l2, r.res.discs.empty() ? 0.0 : r.res.discs[0].light);
       std::printf("[fit]   profile dBIC:");
       for (auto& cd : r.res.candidates)
-        if (cd.stage == "profile") std::printf(" %s%s %.1f (k %d)", cd.chosen ? "*" : "", cd.name.c_str(), cd.delta_bic, cd.params);
+        if (cd.stage == "profile")
+          std::printf(" %s%s %.1f (k %d)", cd.chosen ? "*" : "", cd.name.c_str(), cd.delta_bic, cd.params);
       std::printf("\n");
       // the normalised gaussian and rim span about 0.3..2.3: 0.35 rms is the
       // bound measured here for a table standing in for the family
-      EXPECT_LT(l2, 0.35) << c.key;
-      if (c.truth.family == ProfileFamily::Flat) EXPECT_EQ(r.res.lens.blades, c.blades.back() == 7 && std::string(c.key) == "flat7" ? 7 : 0);
+      EXPECT_LT(l2, 0.35) << c.key << " seed " << seed;
+      EXPECT_EQ(r.res.lens.blades, c.expect_blades) << c.key << " seed " << seed;
     }
+    std::printf("[fit] %s: the true family in %d of %d trials\n", c.key, right, nseeds);
+    if (!env_seeds) EXPECT_GE(right, c.min_right) << c.key;
+    all_right += right, all_total += nseeds;
   }
-  std::printf("[fit] true family: flat %d of %d, gaussian/rim %d of %d\n", flat_right, flat_total, other_right,
-              other_total);
-  // flat lenses: at least half of the trials (measured: the 7-blade lens 2
-  // of 2, the circle 0 of 2 -- its table's outer knot absorbs the extended
-  // light's edge ramp; docs/fit.md, known limits)
-  EXPECT_GE(2 * flat_right, flat_total);
+  std::printf("[fit] true family: %d of %d trials\n", all_right, all_total);
 }
 
 // Detection: the rejection rules and the failure messages.

@@ -123,6 +123,7 @@ int cmd_fit(int argc, char** argv) {
     std::printf("  disc %zu: centre (%.2f, %.2f) +- (%.3f, %.3f), radius %.3f +- %.3f px, squeeze %.3f, edge sigma %.2f px%s\n",
                 i, d.cx, d.cy, d.se_cx, d.se_cy, d.radius, d.se_radius, d.squeeze, d.sigma, d.sign < 0 ? ", near" : "");
   }
+  if (!r.discs.empty()) std::printf("  light's own image radius %.3f px (fitted, shared)\n", r.discs[0].light);
   std::printf("weighted residual rms %.3f (1 = the noise model)\n", r.rms);
   if (r.ill_conditioned) log_warn(r.warning);
   if (args.has("--plot")) {
