@@ -170,7 +170,15 @@ void prepare(const Config& c, const Geometry& geo, int sign, const double* g, co
 }
 
 // Model intensity at full-image pixel centre (x, y).
-inline double eval_prepared(const Prepared& m, double x, double y) {
+// The geometric part of a pixel's model: the aperture coordinate rho and the
+// edge factor (-1: outside the edge's reach, the pixel is background).  It
+// depends on the centre, radius, squeeze, diaphragm, sigma and rl, not on the
+// background, the scale or the profile.
+struct PixelGeom {
+  float rho;
+  double edge;
+};
+inline PixelGeom geom_prepared(const Prepared& m, double x, double y) {
   const float dx = (float)(x - m.cx), dy = (float)(-(y - m.cy));
   float ux, uy;
   bk_offset_to_lens(dx, dy, (float)(m.sign * m.R), m.s, m.ex, m.ey, &ux, &uy);
@@ -178,8 +186,13 @@ inline double eval_prepared(const Prepared& m, double x, double y) {
   const double d = std::hypot((double)dx, (double)dy);
   // signed distance to the outline along the ray from the centre, pixels
   const double e = rho > 1e-6f ? d * (1.0 - rho) / rho : 1e3;
-  if (e <= -m.reach) return m.bg;
-  const double edge = e >= m.reach ? 1.0 : edge_cdf(e, m.rl, m.sg);
+  if (e <= -m.reach) return {rho, -1.0};
+  return {rho, e >= m.reach ? 1.0 : edge_cdf(e, m.rl, m.sg)};
+}
+inline double eval_geom(const Prepared& m, PixelGeom pg) {
+  if (pg.edge < 0) return m.bg;
+  const float rho = pg.rho;
+  const double edge = pg.edge;
   // the blur acts on the profile too (a finite light, the pixel's box):
   // a three-point radial average with the blur's variance, 2 delta^2 / 3 = se^2
   const float rc = rho < 1.f ? rho : 1.f;
@@ -188,6 +201,7 @@ inline double eval_prepared(const Prepared& m, double x, double y) {
   const double p = (bk_profile_eval(m.P, r0) + bk_profile_eval(m.P, rc) + bk_profile_eval(m.P, r1)) / 3.0;
   return m.bg + m.A * p * edge;
 }
+inline double eval_prepared(const Prepared& m, double x, double y) { return eval_geom(m, geom_prepared(m, x, y)); }
 
 double eval_model(const Config& c, const Geometry& geo, int sign, double x, double y, const double* g,
                   const double* sq, const double* prof, const double* ap, const double* cat, const double* light) {
@@ -238,7 +252,10 @@ struct DiscCost {
   int nprof;
   double huber;
   // parameter order: g, [sq], [prof], [ap], [cat], light
-  bool operator()(double const* const* par, double* r) const {
+  // geo_mode 0: compute everything; 1: also store each pixel's geometry in
+  // *cache; 2: reuse the stored geometry (the parameters that move it are those
+  // of the stored call)
+  bool operator()(double const* const* par, double* r, int geo_mode = 0, std::vector<PixelGeom>* cache = nullptr) const {
     int i = 0;
     const double* g0 = par[i++];
     const double* sq = cfg->field == 2 ? par[i++] : nullptr;
@@ -252,7 +269,13 @@ struct DiscCost {
     prepare(*cfg, *geo, d->sign, g, sq, prof, ap, cat, light, &pm);
     for (size_t k = 0; k < d->px.size(); ++k) {
       const Pixel& p = d->px[k];
-      double m = eval_prepared(pm, p.x, p.y);
+      PixelGeom pg;
+      if (geo_mode == 2) pg = (*cache)[k];
+      else {
+        pg = geom_prepared(pm, p.x, p.y);
+        if (geo_mode == 1) (*cache)[k] = pg;
+      }
+      double m = eval_geom(pm, pg);
       double e;
       if (p.sat) e = m >= clip ? 0.0 : (clip - m) * p.w;  // censored: the truth is >= clip
       else e = (m - p.v) * p.w;
@@ -277,8 +300,12 @@ class DiscCostFn : public ceres::CostFunction {
     set_num_residuals((int)f_.d->px.size());
   }
   bool Evaluate(double const* const* par, double* res, double** jac) const override {
-    if (!f_(par, res)) return false;
-    if (!jac) return true;
+    if (!jac) return f_(par, res);
+    // the background, the scale and the profile leave each pixel's geometry
+    // (rho, edge) as it is: their differences reuse it (the same arithmetic)
+    std::vector<PixelGeom> geo(f_.d->px.size());
+    if (!f_(par, res, 1, &geo)) return false;
+    const int prof_block = f_.nprof > 0 ? 1 + (f_.cfg->field == 2 ? 1 : 0) : -1;
     const int nb = (int)steps_.size(), nr = num_residuals();
     std::vector<std::vector<double>> p(nb);
     std::vector<const double*> pp(nb);
@@ -293,10 +320,11 @@ class DiscCostFn : public ceres::CostFunction {
       for (int k = 0; k < n; ++k) {
         double h = steps_[b][k];
         const double x = p[b][k];
+        const int mode = (b == 0 && (k == 3 || k == 4)) || b == prof_block ? 2 : 0;
         p[b][k] = x + h;
-        f_(pp.data(), rp.data());
+        f_(pp.data(), rp.data(), mode, &geo);
         p[b][k] = x - h;
-        f_(pp.data(), rm.data());
+        f_(pp.data(), rm.data(), mode, &geo);
         p[b][k] = x;
         for (int r = 0; r < nr; ++r) jac[b][r * n + k] = (rp[r] - rm[r]) / (2 * h);
       }
