@@ -99,19 +99,60 @@ struct Prepared {
   float L[BK_L_NORMALS + 2 * BK_MAX_BLADES];
   float P[BK_P_SIZE];
   double cx, cy, R, bg, A, se;
+  double sg = 0, rl = 0;  // Gaussian edge sigma, the light's own image radius (px)
+  double reach = 0;       // |e| beyond which the edge is 0 or 1
   float s = 1.f, ex = 1.f, ey = 0.f;
   int sign = 1;
 };
 
+// ---- the edge: a straight outline seen through the light's own image (a
+// uniform disc of radius rl), the pixel's box (width 1) and a Gaussian (sigma):
+// E(e) = P(S + B + G <= e), S the 1D projection of the disc (a semicircle
+// density), B uniform on [-1/2, 1/2], G ~ N(0, sigma^2).
+
+// antiderivative of the semicircle CDF, in units of rl: J(-1) = 0, J(1) = 1
+inline double semi_J(double u) {
+  const double q = std::sqrt(std::max(0.0, 1 - u * u));
+  return 0.5 * u + (-(1 - u * u) * q / 3 + u * std::asin(u) + q) / M_PI;
+}
+// int_{-inf}^{t} F_S, F_S the CDF of the semicircle of radius rl (a step at rl = 0)
+inline double semi_I(double t, double rl) {
+  if (rl < 1e-4) return t > 0 ? t : 0.0;
+  if (t <= -rl) return 0.0;
+  if (t >= rl) return t;
+  return rl * semi_J(t / rl);
+}
+// CDF of S + B
+inline double edge_sb(double x, double rl) { return semi_I(x + 0.5, rl) - semi_I(x - 0.5, rl); }
+
+// Gauss-Hermite nodes and weights (n = 12, weight exp(-x^2); weights / sqrt(pi))
+const double kGHx[6] = {0.31424037625435911, 0.94778839124016375, 1.5976826351526048,
+                        2.2795070805010599, 3.0206370251208896, 3.8897248978697819};
+const double kGHw[6] = {0.57013523626247958 / 1.7724538509055160, 0.26049231026416113 / 1.7724538509055160,
+                        0.051607985615883930 / 1.7724538509055160, 0.0039053905846290589 / 1.7724538509055160,
+                        8.5736870435878587e-05 / 1.7724538509055160, 2.6585516843563016e-07 / 1.7724538509055160};
+
+inline double edge_cdf(double e, double rl, double sg) {
+  if (sg < 1e-4) return edge_sb(e, rl);
+  double acc = 0;
+  const double k = M_SQRT2 * sg;
+  for (int i = 0; i < 6; ++i) acc += kGHw[i] * (edge_sb(e - k * kGHx[i], rl) + edge_sb(e + k * kGHx[i], rl));
+  return acc;
+}
+
 //   g: cx, cy, R, bg, A, sigma;  sq: s, angle (free squeeze) or null;
 //   prof: profile params;  ap: rotation (rad), curvature;  cat: k, gamma
 void prepare(const Config& c, const Geometry& geo, int sign, const double* g, const double* sq, const double* prof,
-             const double* ap, const double* cat, Prepared* m) {
+             const double* ap, const double* cat, const double* light, Prepared* m) {
   fill_aperture(c.blades, ap ? ap[0] : 0, ap ? ap[1] : 0, cat ? cat[0] : 0, cat ? cat[1] : 2, m->L);
   fill_record(c, prof, m->P);
   m->cx = g[0], m->cy = g[1], m->R = std::max(0.3, g[2]), m->bg = g[3], m->A = g[4];
   const double sig = std::max(0.0, g[5]);
-  m->se = std::sqrt(sig * sig + 1.0 / 12.0);  // blur + the pixel's box filter
+  m->sg = sig;
+  m->rl = light ? std::max(0.0, light[0]) : 0.0;
+  // the total blur's standard deviation: Gaussian, the light's disc (rl^2 / 4), the pixel's box
+  m->se = std::sqrt(sig * sig + m->rl * m->rl / 4 + 1.0 / 12.0);
+  m->reach = m->rl + 0.5 + 5.5 * sig + 1e-6;
   m->sign = sign;
   m->s = 1.f, m->ex = 1.f, m->ey = 0.f;
   if (c.field == 2 && sq) {
@@ -129,7 +170,15 @@ void prepare(const Config& c, const Geometry& geo, int sign, const double* g, co
 }
 
 // Model intensity at full-image pixel centre (x, y).
-inline double eval_prepared(const Prepared& m, double x, double y) {
+// The geometric part of a pixel's model: the aperture coordinate rho and the
+// edge factor (-1: outside the edge's reach, the pixel is background).  It
+// depends on the centre, radius, squeeze, diaphragm, sigma and rl, not on the
+// background, the scale or the profile.
+struct PixelGeom {
+  float rho;
+  double edge;
+};
+inline PixelGeom geom_prepared(const Prepared& m, double x, double y) {
   const float dx = (float)(x - m.cx), dy = (float)(-(y - m.cy));
   float ux, uy;
   bk_offset_to_lens(dx, dy, (float)(m.sign * m.R), m.s, m.ex, m.ey, &ux, &uy);
@@ -137,8 +186,13 @@ inline double eval_prepared(const Prepared& m, double x, double y) {
   const double d = std::hypot((double)dx, (double)dy);
   // signed distance to the outline along the ray from the centre, pixels
   const double e = rho > 1e-6f ? d * (1.0 - rho) / rho : 1e3;
-  if (e < -6 * m.se) return m.bg;
-  const double edge = 0.5 * std::erfc(-e / (M_SQRT2 * m.se));
+  if (e <= -m.reach) return {rho, -1.0};
+  return {rho, e >= m.reach ? 1.0 : edge_cdf(e, m.rl, m.sg)};
+}
+inline double eval_geom(const Prepared& m, PixelGeom pg) {
+  if (pg.edge < 0) return m.bg;
+  const float rho = pg.rho;
+  const double edge = pg.edge;
   // the blur acts on the profile too (a finite light, the pixel's box):
   // a three-point radial average with the blur's variance, 2 delta^2 / 3 = se^2
   const float rc = rho < 1.f ? rho : 1.f;
@@ -147,11 +201,12 @@ inline double eval_prepared(const Prepared& m, double x, double y) {
   const double p = (bk_profile_eval(m.P, r0) + bk_profile_eval(m.P, rc) + bk_profile_eval(m.P, r1)) / 3.0;
   return m.bg + m.A * p * edge;
 }
+inline double eval_prepared(const Prepared& m, double x, double y) { return eval_geom(m, geom_prepared(m, x, y)); }
 
 double eval_model(const Config& c, const Geometry& geo, int sign, double x, double y, const double* g,
-                  const double* sq, const double* prof, const double* ap, const double* cat) {
+                  const double* sq, const double* prof, const double* ap, const double* cat, const double* light) {
   Prepared m;
-  prepare(c, geo, sign, g, sq, prof, ap, cat, &m);
+  prepare(c, geo, sign, g, sq, prof, ap, cat, light, &m);
   return eval_prepared(m, x, y);
 }
 
@@ -163,6 +218,7 @@ struct Pixel {
 struct DiscState {
   double g[6];   // cx - ref_x, cy - ref_y, R, bg, A, sigma
   double ref_x = 0, ref_y = 0;  // the detected centre: g[0..1] are offsets from it (well-scaled numeric steps)
+  double r0 = 1;                // the starting radius
   double sq[2];  // s, angle
   int sign = 1;
   int photo = 0;
@@ -180,6 +236,8 @@ struct State {
   std::vector<double> prof[2];  // far, near
   double ap[2] = {0, 0.2};
   double cat[2] = {0, 2};
+  double light[2] = {0.8, 0.8};  // the light's own image radius (px), far, near
+  bool light_fixed = false;
 };
 
 // One disc: every pixel of its window is a residual.  The robust loss is
@@ -193,21 +251,31 @@ struct DiscCost {
   double clip;
   int nprof;
   double huber;
-  // parameter order: g, [sq], [prof], [ap], [cat]
-  bool operator()(double const* const* par, double* r) const {
+  // parameter order: g, [sq], [prof], [ap], [cat], light
+  // geo_mode 0: compute everything; 1: also store each pixel's geometry in
+  // *cache; 2: reuse the stored geometry (the parameters that move it are those
+  // of the stored call)
+  bool operator()(double const* const* par, double* r, int geo_mode = 0, std::vector<PixelGeom>* cache = nullptr) const {
     int i = 0;
     const double* g0 = par[i++];
     const double* sq = cfg->field == 2 ? par[i++] : nullptr;
     const double* prof = nprof > 0 ? par[i++] : nullptr;
     const double* ap = cfg->blades ? par[i++] : nullptr;
     const double* cat = cfg->field == 1 ? par[i++] : nullptr;
+    const double* light = par[i++];
     double g[6] = {g0[0] + d->ref_x, g0[1] + d->ref_y, g0[2], g0[3], g0[4], g0[5]};
     ceres::HuberLoss loss(huber);
     Prepared pm;
-    prepare(*cfg, *geo, d->sign, g, sq, prof, ap, cat, &pm);
+    prepare(*cfg, *geo, d->sign, g, sq, prof, ap, cat, light, &pm);
     for (size_t k = 0; k < d->px.size(); ++k) {
       const Pixel& p = d->px[k];
-      double m = eval_prepared(pm, p.x, p.y);
+      PixelGeom pg;
+      if (geo_mode == 2) pg = (*cache)[k];
+      else {
+        pg = geom_prepared(pm, p.x, p.y);
+        if (geo_mode == 1) (*cache)[k] = pg;
+      }
+      double m = eval_geom(pm, pg);
       double e;
       if (p.sat) e = m >= clip ? 0.0 : (clip - m) * p.w;  // censored: the truth is >= clip
       else e = (m - p.v) * p.w;
@@ -232,8 +300,12 @@ class DiscCostFn : public ceres::CostFunction {
     set_num_residuals((int)f_.d->px.size());
   }
   bool Evaluate(double const* const* par, double* res, double** jac) const override {
-    if (!f_(par, res)) return false;
-    if (!jac) return true;
+    if (!jac) return f_(par, res);
+    // the background, the scale and the profile leave each pixel's geometry
+    // (rho, edge) as it is: their differences reuse it (the same arithmetic)
+    std::vector<PixelGeom> geo(f_.d->px.size());
+    if (!f_(par, res, 1, &geo)) return false;
+    const int prof_block = f_.nprof > 0 ? 1 + (f_.cfg->field == 2 ? 1 : 0) : -1;
     const int nb = (int)steps_.size(), nr = num_residuals();
     std::vector<std::vector<double>> p(nb);
     std::vector<const double*> pp(nb);
@@ -248,10 +320,11 @@ class DiscCostFn : public ceres::CostFunction {
       for (int k = 0; k < n; ++k) {
         double h = steps_[b][k];
         const double x = p[b][k];
+        const int mode = (b == 0 && (k == 3 || k == 4)) || b == prof_block ? 2 : 0;
         p[b][k] = x + h;
-        f_(pp.data(), rp.data());
+        f_(pp.data(), rp.data(), mode, &geo);
         p[b][k] = x - h;
-        f_(pp.data(), rm.data());
+        f_(pp.data(), rm.data(), mode, &geo);
         p[b][k] = x;
         for (int r = 0; r < nr; ++r) jac[b][r * n + k] = (rp[r] - rm[r]) / (2 * h);
       }
@@ -352,6 +425,7 @@ Solved solve(State& st, const Geometry& geo, const std::vector<Photo>& photos, c
   for (auto& d : st.discs) has_sign[d.sign < 0] = true;
   static const Pixel dummy{};
   (void)dummy;
+  bool light_used[2] = {false, false};
   for (auto& d : st.discs) {
     int pi = (c.two && d.sign < 0) ? 1 : 0;
     const double clip = photos[d.photo].clip;
@@ -365,6 +439,7 @@ Solved solve(State& st, const Geometry& geo, const std::vector<Photo>& photos, c
       if (np > 0) steps.push_back(std::vector<double>(np, 1e-3)), pb.push_back(st.prof[pi].data());
       if (c.blades) steps.push_back({2e-4, 1e-3}), pb.push_back(st.ap);
       if (c.field == 1) steps.push_back({1e-3, 1e-3}), pb.push_back(st.cat);
+      steps.push_back({0.005}), pb.push_back(&st.light[pi]);
       auto* f = new DiscCostFn(DiscCost{&st.cfg, &geo, &d, clip, np, robust ? 3.0 : 0.0}, steps);
       problem->AddResidualBlock(f, nullptr, pb);
       out.n += (long)d.px.size();
@@ -374,6 +449,13 @@ Solved solve(State& st, const Geometry& geo, const std::vector<Photo>& photos, c
     problem->SetParameterLowerBound(d.g, 5, 0.0);
     problem->SetParameterUpperBound(d.g, 5, 0.5 * d.g[2] + 1);
     out.k += 6;
+    if (!light_used[pi]) {
+      light_used[pi] = true;
+      problem->SetParameterLowerBound(&st.light[pi], 0, 0.0);
+      problem->SetParameterUpperBound(&st.light[pi], 0, 4.0);
+      if (st.light_fixed) problem->SetParameterBlockConstant(&st.light[pi]);
+      else out.k += 1;
+    }
     if (c.field == 2) {
       problem->SetParameterLowerBound(d.sq, 0, 0.25);
       problem->SetParameterUpperBound(d.sq, 0, 1.0);
@@ -540,6 +622,7 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
     double R = dd.radius * (1 + opt.perturb * (U(rng) > 0 ? 1 : -1));
     d.ref_x = dd.cx;
     d.ref_y = dd.cy;
+    d.r0 = R;
     d.g[0] = opt.perturb * 0.5 * dd.radius * U(rng);
     d.g[1] = opt.perturb * 0.5 * dd.radius * U(rng);
     d.g[2] = R;
@@ -561,6 +644,7 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
   for (auto& d : st.discs) has_sign[d.sign < 0] = true;
   FitResult res;
   res.noise = noise;
+  res.bic_margin = opt.bic_margin;
   auto add_cand = [&](const std::string& stage, const Config& c, const Solved& s, const std::string& name) {
     Candidate cd;
     cd.stage = stage;
@@ -572,6 +656,31 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
     res.candidates.push_back(cd);
     (void)c;
   };
+  // The selection rule within a stage: the candidate with the fewest free
+  // parameters whose BIC is within `bic_margin` of the stage's lowest BIC
+  // (a more complex model must win by more than the margin); among equally
+  // complex ones the lower BIC.  Returns the index into `entries`.
+  struct Entry {
+    State s;
+    Solved r;
+    size_t cand;
+  };
+  auto choose = [&](const std::vector<Entry>& entries) -> size_t {
+    double minbic = INFINITY;
+    for (auto& e : entries)
+      if (e.r.converged) minbic = std::min(minbic, e.r.bic);
+    size_t pick = 0;
+    bool have = false;
+    for (size_t i = 0; i < entries.size(); ++i) {
+      const Entry& e = entries[i];
+      if (!e.r.converged || e.r.bic > minbic + opt.bic_margin) continue;
+      if (!have || e.r.k < entries[pick].r.k || (e.r.k == entries[pick].r.k && e.r.bic < entries[pick].r.bic))
+        pick = i, have = true;
+    }
+    for (auto& e : entries) res.candidates[e.cand].delta_bic = e.r.bic - minbic;
+    res.candidates[entries[pick].cand].chosen = true;
+    return pick;
+  };
 
   // 1. the baseline: flat circle, no field deformation; unweighted start, then
   //    a noise model sigma^2 = read^2 + gain * signal from its residuals
@@ -579,7 +688,12 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
   st.cfg.two = has_sign[0] && has_sign[1];
   default_profile(st.cfg, st.prof[0]);
   default_profile(st.cfg, st.prof[1]);
+  // the first, unweighted fit with a point light (rl = 0: an erf edge on the pixel box)
+  st.light[0] = st.light[1] = 0.0;
+  st.light_fixed = true;
   Solved base = solve(st, geo, photos, opt, false);
+  st.light[0] = st.light[1] = 0.8;
+  st.light_fixed = false;
   if (!base.converged) throw Error("the solver did not converge on the baseline model (flat circle)");
   {
     // noise model from the residuals, binned by the model value
@@ -589,7 +703,8 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
         if (p.sat) continue;
         double ga[6];
         abs_g(d, ga);
-        double m = eval_model(st.cfg, geo, d.sign, p.x, p.y, ga, d.sq, st.prof[0].data(), st.ap, st.cat) - d.g[3];
+        double m = eval_model(st.cfg, geo, d.sign, p.x, p.y, ga, d.sq, st.prof[0].data(), st.ap, st.cat,
+                              &st.light[st.cfg.two && d.sign < 0]) - d.g[3];
         double r2 = std::pow(p.v - m - d.g[3], 2);
         m = std::max(0.0, m);
         s0 += 1, s1 += m, s2 += m * m, t0 += r2, t1 += r2 * m;
@@ -606,7 +721,7 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
         double ga[6];
         abs_g(d, ga);
         double m = std::max(0.0, eval_model(st.cfg, geo, d.sign, p.x, p.y, ga, d.sq, st.prof[0].data(), st.ap,
-                                            st.cat) - d.g[3]);
+                                            st.cat, &st.light[st.cfg.two && d.sign < 0]) - d.g[3]);
         p.w = 1.0 / std::sqrt(read2 + gain * m);
       }
     if (opt.verbose) std::fprintf(stderr, "  noise model: read %.4g, gain %.4g\n", std::sqrt(read2), gain);
@@ -623,32 +738,34 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
       double q = std::hypot(d.ref_x - geo.ocx, d.ref_y - geo.ocy) / geo.halfdiag;
       qmin = std::min(qmin, q), qmax = std::max(qmax, q);
     }
+    std::vector<Entry> ent;
     add_cand("field", st.cfg, base, "none");
-    size_t chosen = res.candidates.size() - 1;
+    ent.push_back({st, base, res.candidates.size() - 1});
     if (st.discs.size() >= 3 && qmax - qmin > 0.25 && qmax > 0.4) {
       State s1 = best;
       s1.cfg.field = 1;
       s1.cat[0] = 0.2, s1.cat[1] = 2.0;
       Solved r = solve(s1, geo, photos, opt, true);
       add_cand("field", s1.cfg, r, "cats_eye");
-      if (r.converged && r.bic < bests.bic) best = s1, bests = r, chosen = res.candidates.size() - 1;
+      ent.push_back({s1, r, res.candidates.size() - 1});
     }
     {
       State s2 = st;
       s2.cfg.field = 2;
       Solved r = solve(s2, geo, photos, opt, true);
       add_cand("field", s2.cfg, r, "free squeeze");
-      if (r.converged && r.bic < bests.bic) best = s2, bests = r, chosen = res.candidates.size() - 1;
+      ent.push_back({s2, r, res.candidates.size() - 1});
     }
-    res.candidates[chosen].chosen = true;
+    size_t k = choose(ent);
+    best = ent[k].s, bests = ent[k].r;
   }
   // 3. aperture: circle, then polygons
   {
     State base_ap = best;
     Solved base_s = bests;
-    size_t first = res.candidates.size();
+    std::vector<Entry> ent;
     add_cand("aperture", base_ap.cfg, base_s, "circle");
-    size_t chosen = first;
+    ent.push_back({base_ap, base_s, res.candidates.size() - 1});
     for (int n : opt.blade_candidates) {
       if (n == 0) continue;
       State s = base_ap;
@@ -657,16 +774,17 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
       s.ap[1] = 0.1;
       Solved r = solve(s, geo, photos, opt, true);
       add_cand("aperture", s.cfg, r, s.cfg.aperture_name());
-      if (r.converged && r.bic < bests.bic) best = s, bests = r, chosen = res.candidates.size() - 1;
+      ent.push_back({s, r, res.candidates.size() - 1});
     }
-    res.candidates[chosen].chosen = true;
+    size_t k = choose(ent);
+    best = ent[k].s, bests = ent[k].r;
   }
   // 4. profile: flat, the parametric families, tables with few then more knots
   {
     State base_p = best;
-    size_t first = res.candidates.size();
+    std::vector<Entry> ent;
     add_cand("profile", base_p.cfg, bests, "flat");
-    size_t chosen = first;
+    ent.push_back({base_p, bests, res.candidates.size() - 1});
     std::vector<Config> fams;
     for (ProfileFamily f : {ProfileFamily::Gaussian, ProfileFamily::RampUp, ProfileFamily::RampDown,
                             ProfileFamily::Donut, ProfileFamily::Rim}) {
@@ -692,9 +810,34 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
       default_profile(c, s.prof[0]);
       default_profile(c, s.prof[1]);
       Solved r = solve(s, geo, photos, opt, true);
+      // a second start: the flat fit may have traded the profile for a wide
+      // blur and a small radius (a centre-bright disc); restart from the
+      // starting radius with a sharp edge and keep the better optimum
+      // (the first table), or from the previous table's optimum resampled
+      // to this knot count (the nested models: few knots, then more)
+      {
+        State s2 = base_p;
+        s2.cfg = c;
+        default_profile(c, s2.prof[0]);
+        default_profile(c, s2.prof[1]);
+        if (std::isfinite(best_table_bic)) {
+          s2 = best_table;
+          s2.cfg = c;
+          for (int side = 0; side < 2; ++side) {
+            Profile pt = make_profile(best_table.cfg, best_table.prof[side].data());
+            s2.prof[side].assign(c.knots, 1.0);
+            for (int i = 0; i < c.knots; ++i) s2.prof[side][i] = pt.eval((float)i / (c.knots - 1));
+          }
+        } else {
+          for (auto& d : s2.discs) d.g[2] = d.r0, d.g[5] = 0.5;
+          s2.light[0] = s2.light[1] = 0.8;
+        }
+        Solved r2 = solve(s2, geo, photos, opt, true);
+        if (r2.converged && (!r.converged || r2.bic < r.bic)) s = s2, r = r2;
+      }
       add_cand("profile", s.cfg, r, s.cfg.profile_name());
       if (r.converged && r.bic < best_table_bic) best_table = s, best_table_bic = r.bic;
-      if (r.converged && r.bic < bests.bic) best = s, bests = r, chosen = res.candidates.size() - 1;
+      ent.push_back({s, r, res.candidates.size() - 1});
     }
     for (const Config& c : fams) {
       if (c.fam == ProfileFamily::Table) continue;
@@ -714,9 +857,10 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
       }
       Solved r = solve(s, geo, photos, opt, true);
       add_cand("profile", s.cfg, r, s.cfg.profile_name());
-      if (r.converged && r.bic < bests.bic) best = s, bests = r, chosen = res.candidates.size() - 1;
+      ent.push_back({s, r, res.candidates.size() - 1});
     }
-    res.candidates[chosen].chosen = true;
+    size_t k = choose(ent);
+    best = ent[k].s, bests = ent[k].r;
   }
   // 5. the chosen model once more, keeping the problem for the covariance
   st = best;
@@ -811,6 +955,7 @@ FitResult fit_lens(const std::vector<Photo>& photos, const Detection& det, const
     DiscFit& f = res.discs[i];
     f.sign = d.sign;
     f.photo = d.photo;
+    f.light = st.light[st.cfg.two && d.sign < 0];
     if (st.cfg.field == 2) f.squeeze = d.sq[0], f.angle = d.sq[1];
     else if (st.cfg.field == 1) {
       double px = d.g[0] + d.ref_x - geo.ocx, py = -(d.g[1] + d.ref_y - geo.ocy), r = std::hypot(px, py);
@@ -849,7 +994,8 @@ double model_value(const FitResult& r, const DiscFit& d, const Photo& ph, double
   double sq[2] = {d.squeeze, d.angle};
   double ap[2] = {l.rotation_deg * M_PI / 180, l.curvature};
   double cat[2] = {0, 2};
-  return eval_model(c, geo, d.sign, x, y, g, sq, prof.data(), ap, cat);
+  double light[1] = {d.light};
+  return eval_model(c, geo, d.sign, x, y, g, sq, prof.data(), ap, cat, light);
 }
 
 std::vector<double> normalised_profile(const Profile& p, int bins) {
@@ -907,10 +1053,12 @@ std::string result_json(const FitResult& r, const std::vector<Photo>& photos, co
   f["rejected"] = det.rejected.size();
   f["pixels"] = r.pixels;
   f["criterion"] = "BIC = n ln(chi2 / n) + k ln n";
+  f["rule"] = "per stage, the fewest parameters within the margin of the lowest BIC";
+  f["bic_margin"] = r.bic_margin;
   nlohmann::ordered_json cands = nlohmann::ordered_json::array();
   for (auto& c : r.candidates)
     cands.push_back({{"stage", c.stage}, {"model", c.name}, {"params", c.params}, {"chi2", c.cost},
-                     {"bic", c.bic}, {"converged", c.converged}, {"chosen", c.chosen}});
+                     {"bic", c.bic}, {"delta_bic", c.delta_bic}, {"converged", c.converged}, {"chosen", c.chosen}});
   f["candidates"] = cands;
   f["field_model"] = r.field_model;
   nlohmann::ordered_json se;
@@ -921,7 +1069,8 @@ std::string result_json(const FitResult& r, const std::vector<Photo>& photos, co
   nlohmann::ordered_json dj = nlohmann::ordered_json::array();
   for (auto& d : r.discs)
     dj.push_back({{"x", d.cx}, {"y", d.cy}, {"radius", d.radius}, {"radius_se", d.se_radius},
-                  {"squeeze", d.squeeze}, {"edge_sigma", d.sigma}, {"near", d.sign < 0}});
+                  {"squeeze", d.squeeze}, {"edge_sigma", d.sigma}, {"light_radius", d.light},
+                  {"near", d.sign < 0}});
   f["disc_fits"] = dj;
   j["fit"] = f;
   return j.dump(2) + "\n";
