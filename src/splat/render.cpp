@@ -344,7 +344,22 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
   const int w = P.w, h = P.h, cs = 4;
   const int cw = (w + cs - 1) / cs, chh = (h + cs - 1) / cs;
   std::vector<int> own(w * h);
-  for (int i = 0; i < w * h; ++i) own[i] = valid[i] ? plan.layer_of(R[i]) : -1;
+  parallel_for(h, threads, [&](int y, int) {
+    for (int i = y * w; i < (y + 1) * w; ++i) own[i] = valid[i] ? plan.layer_of(R[i]) : -1;
+  });
+  // each layer's bounding box (pixels) and largest |R|: the fill of layer l
+  // reads and writes nothing farther from its box than its search can reach
+  const int L = P.nlayers;
+  std::vector<int> bx0(L, w), bx1(L, -1), by0(L, h), by1(L, -1);
+  std::vector<float> lmaxR(L, 0.f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      int l = own[(size_t)y * w + x];
+      if (l < 0) continue;
+      bx0[l] = std::min(bx0[l], x); bx1[l] = std::max(bx1[l], x);
+      by0[l] = std::min(by0[l], y); by1[l] = std::max(by1[l], y);
+      lmaxR[l] = std::max(lmaxR[l], std::fabs(R[(size_t)y * w + x]));
+    }
   // hidden particle per pixel: colour, R, layer (-1 none)
   std::vector<float> hc((size_t)w * h * 4, 0.f), hr((size_t)w * h, 0.f);
   std::vector<int> hl((size_t)w * h, -1);
@@ -363,11 +378,24 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     std::vector<std::vector<float>> lev;
     std::vector<int> lw, lh;
     std::vector<float> base((size_t)cw * chh * 6, 0.f);
+    if (bx1[l] < 0) continue;  // no particles in this layer
+    // the window around the layer's box that its search can reach: the
+    // coarsest level searched has cells of at most reach_max px, and a 3x3
+    // neighbourhood of them reaches 2 cells beyond the pixel's own
+    const double reach_max = std::max((double)lmaxR[l], st.max_radius) + 8.0;
+    const int margin = (int)std::ceil(3.0 * reach_max) + 2 * cs;
+    const int wx0 = std::max(0, bx0[l] - margin), wx1 = std::min(w - 1, bx1[l] + margin);
+    const int wy0 = std::max(0, by0[l] - margin), wy1 = std::min(h - 1, by1[l] + margin);
     bool any = false, need = false;
-    for (int y = 0; y < h; ++y)
-      for (int x = 0; x < w; ++x) {
+    for (int y = wy0; y <= wy1 && !need; ++y)
+      for (int x = wx0; x <= wx1; ++x) {
         size_t i = (size_t)y * w + x;
-        if (own[i] >= 0 && own[i] < l && hl[i] < 0) need = true;
+        if (own[i] >= 0 && own[i] < l && hl[i] < 0) { need = true; break; }
+      }
+    if (!need) continue;
+    for (int y = by0[l]; y <= by1[l]; ++y)
+      for (int x = bx0[l]; x <= bx1[l]; ++x) {
+        size_t i = (size_t)y * w + x;
         if (own[i] != l) continue;
         float* b = &base[((size_t)(y / cs) * cw + x / cs) * 6];
         // highlights are objects, not the surface that continues: cap what a
@@ -404,14 +432,12 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     // at least a tenth this layer's (a surface continuing behind the
     // occluder, not a small object beside it: a 1.5 px light in 12 x 12 px is
     // 5%), searched no coarser than any pixel's reach could accept.
-    float lmax = 0.f;  // the layer's largest |R|, and the frame's
-    for (int i = 0; i < w * h; ++i)
-      if (own[i] == l) lmax = std::max(lmax, std::fabs(R[i]));
-    const double reach_max = std::max((double)lmax, st.max_radius) + 8.0;
     std::vector<float> cell((size_t)cw * chh * 5, 0.f);  // rgba mean, R mean
     std::vector<int> cell_lev((size_t)cw * chh, -1);
-    parallel_for(chh, threads, [&](int cy0, int) {
-      for (int cx0 = 0; cx0 < cw; ++cx0) {
+    const int cy_lo = wy0 / cs, cy_hi = wy1 / cs, cx_lo = wx0 / cs, cx_hi = wx1 / cs;
+    parallel_for(cy_hi - cy_lo + 1, threads, [&](int cyr, int) {
+      const int cy0 = cy_lo + cyr;
+      for (int cx0 = cx_lo; cx0 <= cx_hi; ++cx0) {
         bool want = false;
         for (int y = cy0 * cs; y < std::min(h, cy0 * cs + cs) && !want; ++y)
           for (int x = cx0 * cs; x < std::min(w, cx0 * cs + cs); ++x) {
@@ -441,8 +467,9 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
         }
       }
     });
-    parallel_for(h, threads, [&](int y, int) {
-      for (int x = 0; x < w; ++x) {
+    parallel_for(wy1 - wy0 + 1, threads, [&](int yr, int) {
+      const int y = wy0 + yr;
+      for (int x = wx0; x <= wx1; ++x) {
         size_t i = (size_t)y * w + x;
         if (own[i] < 0 || own[i] >= l || hl[i] >= 0) continue;
         size_t ci = (size_t)(y / cs) * cw + x / cs;
