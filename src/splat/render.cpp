@@ -204,6 +204,23 @@ struct EdgeSplit {
 // surface, a ghost between the two in brightness.  Returns how many changed.
 constexpr float kEdgeGap = 1.5f;
 
+// The smallest and largest radius among the valid pixels of the 3x3
+// neighbourhood of valid pixel (x, y).
+void radius_range(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h, int x, int y,
+                  float* lo, float* hi) {
+  size_t i = (size_t)y * w + x;
+  *lo = *hi = R[i];
+  for (int dy = -1; dy <= 1; ++dy)
+    for (int dx = -1; dx <= 1; ++dx) {
+      int qx = x + dx, qy = y + dy;
+      if (qx < 0 || qy < 0 || qx >= w || qy >= h) continue;
+      size_t q = (size_t)qy * w + qx;
+      if (!valid[q]) continue;
+      *lo = std::min(*lo, R[q]);
+      *hi = std::max(*hi, R[q]);
+    }
+}
+
 // Whether any pixel sits at a depth edge (its 3x3 neighbourhood's radii
 // spread by more than kEdgeGap): a frame without one needs no edge analysis.
 bool any_depth_edge(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
@@ -211,16 +228,9 @@ bool any_depth_edge(const std::vector<float>& R, const std::vector<unsigned char
   std::vector<unsigned char> row(h, 0);
   parallel_for(h, threads, [&](int y, int) {
     for (int x = 0; x < w && !row[y]; ++x) {
-      size_t i = (size_t)y * w + x;
-      if (!valid[i]) continue;
-      float lo = R[i], hi = R[i];
-      for (int dy = -1; dy <= 1; ++dy)
-        for (int dx = -1; dx <= 1; ++dx) {
-          int qx = x + dx, qy = y + dy;
-          if (qx < 0 || qy < 0 || qx >= w || qy >= h || !valid[(size_t)qy * w + qx]) continue;
-          lo = std::min(lo, R[(size_t)qy * w + qx]);
-          hi = std::max(hi, R[(size_t)qy * w + qx]);
-        }
+      if (!valid[(size_t)y * w + x]) continue;
+      float lo, hi;
+      radius_range(R, valid, w, h, x, y, &lo, &hi);
       if (hi - lo > kEdgeGap) row[y] = 1;
     }
   });
@@ -239,16 +249,8 @@ long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vecto
     for (int x = 0; x < w; ++x) {
       size_t i = (size_t)y * w + x;
       if (!valid[i]) continue;
-      float lo = R[i], hi = R[i];
-      for (int dy = -1; dy <= 1; ++dy)
-        for (int dx = -1; dx <= 1; ++dx) {
-          int qx = x + dx, qy = y + dy;
-          if (qx < 0 || qy < 0 || qx >= w || qy >= h) continue;
-          size_t q = (size_t)qy * w + qx;
-          if (!valid[q]) continue;
-          lo = std::min(lo, R[q]);
-          hi = std::max(hi, R[q]);
-        }
+      float lo, hi;
+      radius_range(R, valid, w, h, x, y, &lo, &hi);
       float gap = hi - lo;
       if (gap <= kEdgeGap) continue;
       // the two surfaces: neighbours within a quarter of the gap of either end
