@@ -231,6 +231,7 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
   int ost = (int)L[BK_L_OSTRIDE + BK_RING_CLASS_OF(aRc)];
   if (ost < 1) ost = 1;
   M /= ost;
+  if (M < 3) return; /* no outline (a malformed lens block) */
   for (int i = 0; i < M; ++i) {
     float ux = L[BK_L_OUT + 2 * ost * i], uy = L[BK_L_OUT + 2 * ost * i + 1];
     float d = (s - 1.0f) * (ux * ex + uy * ey);

@@ -488,7 +488,9 @@ TEST(Layers, BlendZonesFollowTheLayerPlan) {
     if (k == 0 || k + 2 >= p.count()) continue;  // the end layers' widths are their planned spans
     float wl = b - p.upper[k - 1], wr = p.upper[k + 1] - b;
     EXPECT_NEAR(p.zone[k], 0.25f * std::min(wl, wr), 0.1f) << "boundary " << b;
-    if (b > 8.f) EXPECT_NEAR(p.zone[k] / b, 1.0f / 12, 0.01f) << "boundary " << b;
+    if (b > 8.f) {
+      EXPECT_NEAR(p.zone[k] / b, 1.0f / 12, 0.01f) << "boundary " << b;
+    }
     ++soft;
     // the front-layer fraction across the zone: 1 -> 0, continuous at its ends
     float z = p.zone[k], wf;
