@@ -8,6 +8,10 @@
 #include <mutex>
 #include <thread>
 
+#ifdef __linux__
+#include <sys/mman.h>
+#endif
+
 #include "cl/cl.h"
 #include "core/error.h"
 #include "kernels/bokeh_splat.h"
@@ -44,6 +48,22 @@ struct Particles {
   size_t lod_floats = 0;
   size_t lod_rows = 0;           // row flags of the coarse layers
 };
+
+// Reserves room for n elements of v, untouched, in memory the kernel may back
+// with 2 MB pages: the frame-sized buffers then take 512x fewer page faults
+// (tens of ms a 1080p frame; transparent huge pages in "madvise" mode).
+template <class T>
+void reserve_huge(std::vector<T>& v, size_t n) {
+  if (v.capacity() >= n) return;
+  std::vector<T>().swap(v);
+  v.reserve(n);
+#ifdef __linux__
+  const uintptr_t huge = (uintptr_t)2 << 20;
+  uintptr_t a = ((uintptr_t)v.data() + huge - 1) & ~(huge - 1);
+  uintptr_t e = (uintptr_t)(v.data() + n) & ~(huge - 1);
+  if (e > a) madvise((void*)a, e - a, MADV_HUGEPAGE);
+#endif
+}
 
 int thread_count(int requested) {
   int n = requested > 0 ? requested : (int)std::thread::hardware_concurrency();
@@ -226,6 +246,25 @@ void radius_range(const std::vector<float>& R, const std::vector<unsigned char>&
 bool any_depth_edge(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
                     int threads) {
   std::vector<unsigned char> row(h, 0);
+  if (std::find(valid.begin(), valid.end(), 0) == valid.end()) {
+    // every pixel valid: two pixels of a 3x3 window are at most two king's
+    // moves apart, so no neighbour pair differing by more than kEdgeGap / 2
+    // means no window spreading by more than kEdgeGap (a cheap, safe test)
+    const float g = 0.5f * kEdgeGap;
+    parallel_for(h, threads, [&](int y, int) {
+      const float* r0 = &R[(size_t)y * w];
+      const float* r1 = y + 1 < h ? r0 + w : r0;
+      int hit = 0;
+      for (int x = 0; x < w; ++x) {
+        float c = r0[x];
+        hit |= std::fabs(c - r1[x]) > g;
+        if (x + 1 < w) hit |= (std::fabs(c - r0[x + 1]) > g) | (std::fabs(c - r1[x + 1]) > g);
+        if (x > 0) hit |= std::fabs(c - r1[x - 1]) > g;
+      }
+      row[y] = (unsigned char)hit;
+    });
+    return std::find(row.begin(), row.end(), 1) != row.end();
+  }
   parallel_for(h, threads, [&](int y, int) {
     for (int x = 0; x < w && !row[y]; ++x) {
       if (!valid[(size_t)y * w + x]) continue;
@@ -345,7 +384,9 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
                            const EdgeSplit& es, RenderStats& st) {
   const int w = P.w, h = P.h, cs = 4;
   const int cw = (w + cs - 1) / cs, chh = (h + cs - 1) / cs;
-  std::vector<int> own(w * h);
+  std::vector<int> own;
+  reserve_huge(own, (size_t)w * h);
+  own.resize((size_t)w * h);
   parallel_for(h, threads, [&](int y, int) {
     for (int i = y * w; i < (y + 1) * w; ++i) own[i] = valid[i] ? plan.layer_of(R[i]) : -1;
   });
@@ -363,8 +404,14 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       lmaxR[l] = std::max(lmaxR[l], std::fabs(R[(size_t)y * w + x]));
     }
   // hidden particle per pixel: colour, R, layer (-1 none)
-  std::vector<float> hc((size_t)w * h * 4, 0.f), hr((size_t)w * h, 0.f);
-  std::vector<int> hl((size_t)w * h, -1);
+  std::vector<float> hc, hr;
+  std::vector<int> hl;
+  reserve_huge(hc, (size_t)w * h * 4);
+  reserve_huge(hr, (size_t)w * h);
+  reserve_huge(hl, (size_t)w * h);
+  hc.assign((size_t)w * h * 4, 0.f);
+  hr.assign((size_t)w * h, 0.f);
+  hl.assign((size_t)w * h, -1);
   long count = 0;
   // the far parts of split edge pixels take the second grid first
   for (size_t i = 0; i < es.on.size(); ++i)
@@ -734,6 +781,11 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   P.pw = P.w + 2 * pad;
   P.ph = P.h + 2 * pad;
   const size_t np = (size_t)P.pw * P.ph;
+  // room for three grids (pixels; hidden background or deep; soft shares)
+  reserve_huge(P.col, 12 * np);
+  reserve_huge(P.geo, 12 * np);
+  reserve_huge(P.nrm, 3 * np);
+  reserve_huge(P.lay, 3 * np);
   P.col.resize(4 * np);
   P.geo.resize(4 * np);
   P.nrm.resize(np);
@@ -992,6 +1044,14 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
     }
   });
   for (long k : kept) st.lod_highlights += k;
+  if (P.nslots == 0) {
+    // every layer is coarse and nothing stayed: no full-resolution particles
+    P.ngrids = 0;
+    std::vector<float>().swap(P.col);
+    std::vector<float>().swap(P.geo);
+    std::vector<float>().swap(P.nrm);
+    std::vector<int>().swap(P.lay);
+  }
   grid_reach(P, threads);
 }
 
@@ -1094,7 +1154,8 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   };
   ClBuffer bL(ro(P.L)), bcol(ro(P.col)), bgeo(ro(P.geo)), blay(ro(P.lay)), browmax(ro(P.rowmax)),
       blmeta(ro(P.lmeta));
-  ClBuffer bnrm(rt.buffer(CL_MEM_READ_WRITE, P.nrm.size() * 4, P.nrm.data()));
+  ClBuffer bnrm(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(P.nrm.size(), 1) * 4,
+                          P.nrm.empty() ? nullptr : P.nrm.data()));
   ClBuffer bout(rt.buffer(CL_MEM_WRITE_ONLY, n * 16));
   ClBuffer blod(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(P.lod_floats, 1) * 4));
   ClBuffer blodflags(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(P.lod_rows, 1) * 4));
@@ -1207,7 +1268,9 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   build_levels(P, opt.exact ? 0.f : opt.detail, thread_count(opt.threads), st);
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
-  std::vector<float> out((size_t)in.width * in.height * 4, 0.f);
+  std::vector<float> out;
+  reserve_huge(out, (size_t)in.width * in.height * 4);
+  out.resize((size_t)in.width * in.height * 4, 0.f);
   std::shared_ptr<ClRuntime> rt;
   if (opt.path != RenderOptions::Path::Cpu) {
     std::string why;
