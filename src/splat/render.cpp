@@ -1115,16 +1115,15 @@ void set_arg(cl_kernel k, int i, size_t sz, const void* v) {
   cl_check(clSetKernelArg(k, i, sz, v), ("clSetKernelArg " + std::to_string(i)).c_str());
 }
 
-// Runs `kernel` over `nstripes` stripes in batches within 512 MB of scratch
-// (`per` bytes a stripe); arguments
+// Runs `kernel` over `nstripes` stripes in batches that balance the compute
+// units within 512 MB of scratch (`per` bytes a stripe); arguments
 // first_arg, first_arg + 1 are the batch's first stripe and count.
 void run_stripes(ClRuntime& rt, cl_kernel k, int nstripes, size_t per, int first_arg, ClBuffer& scratch_buf,
                  int scratch_arg, Progress& prog, int& done) {
-  // as many stripes at once as 512 MB of scratch holds, in batches of equal
-  // size (a last batch of one stripe would leave the other units idle)
-  int most = std::max(1, std::min<int>(nstripes, (int)((512u << 20) / std::max<size_t>(per, 1))));
-  int nbatch = (nstripes + most - 1) / most;
-  int batch = std::max(1, (nstripes + nbatch - 1) / nbatch);
+  cl_uint cus = 1;
+  clGetDeviceInfo(rt.device(), CL_DEVICE_MAX_COMPUTE_UNITS, sizeof cus, &cus, nullptr);
+  int batch = std::min(nstripes, std::max(16, 4 * (int)cus));
+  batch = std::max(1, std::min<int>(batch, (int)((512u << 20) / std::max<size_t>(per, 1))));
   scratch_buf = ClBuffer(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(per, 4) * batch));
   set_arg(k, scratch_arg, sizeof(cl_mem), scratch_buf.ptr());
   for (int first = 0; first < nstripes; first += batch) {
