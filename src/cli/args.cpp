@@ -1,6 +1,7 @@
 #include "cli/args.h"
 
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <sstream>
 
@@ -84,6 +85,16 @@ std::string Args::help() const {
   }
   o << "\nexample:\n  " << example_ << "\n";
   return o.str();
+}
+
+bool Args::start(int argc, char** argv, int first) {
+  parse(argc, argv, first);
+  if (help_) {
+    std::printf("%s", help().c_str());
+    return false;
+  }
+  set_log_level(has("--quiet") ? 0 : has("--verbose") ? 2 : 1);
+  return true;
 }
 
 }  // namespace bokeh

@@ -26,6 +26,10 @@ class Args {
   const std::vector<std::string>& positional() const { return pos_; }
   std::string help() const;
   bool help_requested() const { return help_; }
+  // A subcommand's start: parses argv[first..]; with --help prints the help
+  // and returns false (the command then exits 0); else sets the log level
+  // from -q / -v and returns true.
+  bool start(int argc, char** argv, int first);
 
  private:
   std::string cmd_, usage_, example_;

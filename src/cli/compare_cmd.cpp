@@ -120,12 +120,7 @@ int cmd_compare(int argc, char** argv) {
           break;
         }
   }
-  args.parse((int)rest.size(), rest.data(), 2);
-  if (args.help_requested()) {
-    std::printf("%s", args.help().c_str());
-    return 0;
-  }
-  set_log_level(args.has("--quiet") ? 0 : args.has("--verbose") ? 2 : 1);
+  if (!args.start((int)rest.size(), rest.data(), 2)) return 0;
 
   compare::CompareOptions o;
   o.exe = compare::self_exe();

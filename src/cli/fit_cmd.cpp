@@ -48,12 +48,7 @@ int cmd_fit(int argc, char** argv) {
   Args args("fit", "bokeh fit PHOTO... -o LENS.json [--transfer srgb|linear|gamma:G] [--dark DARK] "
                    "[--roi X,Y,W,H] [--plot DIAG.png] [--near PHOTO] [--far PHOTO]",
             specs, "bokeh fit lights.jpg -o mylens.json --plot diag.png\n  bokeh render shot.exr -o dof.exr --lens mylens.json");
-  args.parse(argc, argv, 2);
-  if (args.help_requested()) {
-    std::printf("%s", args.help().c_str());
-    return 0;
-  }
-  set_log_level(args.has("--quiet") ? 0 : args.has("--verbose") ? 2 : 1);
+  if (!args.start(argc, argv, 2)) return 0;
   std::vector<std::pair<std::string, int>> files;
   for (auto& p : args.positional()) files.push_back({p, +1});
   for (auto& p : split_list(args.get("--far"))) files.push_back({p, +1});

@@ -641,12 +641,7 @@ int cmd_render(int argc, char** argv) {
             "R,G,B(,A),Z(,ZBack) per sample; the front surface and the one behind it are rendered, no fill)",
             specs,
             "bokeh render samples/pass.exr -o out.exr --focal-length 50 --f-stop 1.8 --focus-distance 2.5 --preset vintage --preview out.png");
-  args.parse(argc, argv, 2);
-  if (args.help_requested()) {
-    std::printf("%s", args.help().c_str());
-    return 0;
-  }
-  set_log_level(args.has("--quiet") ? 0 : args.has("--verbose") ? 2 : 1);
+  if (!args.start(argc, argv, 2)) return 0;
   if (args.positional().size() != 1)
     throw UsageError(args.positional().empty() ? "no input file (bokeh render IN.exr -o OUT.exr ...)"
                                                : "exactly one input file expected");

@@ -76,12 +76,7 @@ int cmd_trace(int argc, char** argv) {
             specs,
             "bokeh trace samples/scenes/01_point_lights.json --pinhole pass.exr --reference ref.exr --spp 256 "
             "--stratified\n  bokeh render pass.exr -o dof.exr   # camera and lens come from the pass's header");
-  args.parse(argc, argv, 2);
-  if (args.help_requested()) {
-    std::printf("%s", args.help().c_str());
-    return 0;
-  }
-  set_log_level(args.has("--quiet") ? 0 : args.has("--verbose") ? 2 : 1);
+  if (!args.start(argc, argv, 2)) return 0;
   if (args.positional().size() != 1)
     throw UsageError(args.positional().empty() ? "no scene file (bokeh trace SCENE.json --pinhole IN.exr ...)"
                                                : "exactly one scene file expected");
