@@ -238,6 +238,7 @@ bool in_child(F&& fn, Result* r) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  bokeh::retain_frame_memory();  // as the CLI does: repeated frames reuse their buffers
   int w = 1920, h = 1080, reps = 3, layers = 16;
   std::string radii = "8,16,32,64", paths = "opencl,cpu", csv = "bench_render.csv", lens_name = "vintage";
   std::string frame = "ramp", modes = "fast,span";

@@ -32,8 +32,16 @@
 #define bk_sin sin
 #define bk_fmin fmin
 #define bk_fmax fmax
+/* four floats as one value (a pixel's premultiplied rgb + alpha): one SIMD
+ * add per pixel instead of four scalar ones; element-wise, so it rounds as
+ * the scalar code would */
+typedef float4 bk_float4;
+#define bk_f4(a, b, c, d) ((float4)((a), (b), (c), (d)))
+#define bk_ld4(p) vload4(0, (p))
+#define bk_st4(v, p) vstore4((v), 0, (p))
 #else
 #include <cmath>
+#include <cstring>
 #define BK_FN static inline
 #define BK_CONST
 #define BK_GLOBAL
@@ -46,6 +54,10 @@
 #define bk_sin std::sin
 #define bk_fmin std::fmin
 #define bk_fmax std::fmax
+typedef float bk_float4 __attribute__((vector_size(16)));
+static inline bk_float4 bk_f4(float a, float b, float c, float d) { bk_float4 v = {a, b, c, d}; return v; }
+static inline bk_float4 bk_ld4(const float* p) { bk_float4 v; std::memcpy(&v, p, sizeof v); return v; }
+static inline void bk_st4(bk_float4 v, float* p) { std::memcpy(p, &v, sizeof v); }
 #endif
 
 #define BK_PI 3.14159265358979323846f

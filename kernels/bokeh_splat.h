@@ -92,7 +92,7 @@ BK_FN void bk_composite(const float* acc, int nlayers, float* out) {
 
 /* Adds value v over the continuous span [a, b] of a difference row (pixel i
  * covers [i - 0.5, i + 0.5]); coverage at the two ends is fractional. */
-BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, const float* c, float v) {
+BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, bk_float4 c, float v) {
   if (a < -0.5f) a = -0.5f;
   if (b > (float)width - 0.5f) b = (float)width - 0.5f;
   if (!(b > a)) return;
@@ -114,10 +114,10 @@ BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, const fl
   }
   BK_GLOBAL float* d0 = D + 4 * il;
   BK_GLOBAL float* d2 = D + 4 * ir;
-  d0[0] += w0 * c[0]; d0[1] += w0 * c[1]; d0[2] += w0 * c[2]; d0[3] += w0 * c[3];
-  d0[4] += w1 * c[0]; d0[5] += w1 * c[1]; d0[6] += w1 * c[2]; d0[7] += w1 * c[3];
-  d2[0] += w2 * c[0]; d2[1] += w2 * c[1]; d2[2] += w2 * c[2]; d2[3] += w2 * c[3];
-  d2[4] += w3 * c[0]; d2[5] += w3 * c[1]; d2[6] += w3 * c[2]; d2[7] += w3 * c[3];
+  bk_st4(bk_ld4(d0) + c * w0, d0);
+  bk_st4(bk_ld4(d0 + 4) + c * w1, d0 + 4);
+  bk_st4(bk_ld4(d2) + c * w2, d2);
+  bk_st4(bk_ld4(d2 + 4) + c * w3, d2 + 4);
 }
 
 /* Integral over [ya, yb] of x(y) along a monotone chain (vertices top to
@@ -186,7 +186,8 @@ BK_FN float bk_sqrt_int(float sb, float Y, float y) {
  * of its ring staircase (bk_span_area): its normalisation is O(1). */
 BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, float ey,
                           int dy0, int dy1, BK_GLOBAL float* D, int rstride, int width, float cx,
-                          float oy, const float* c) {
+                          float oy, const float* cc) {
+  const bk_float4 c = bk_f4(cc[0], cc[1], cc[2], cc[3]);
   float aRc = bk_fabs(R);
   BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR) + BK_RING_CLASS_OF(aRc) * BK_R_SIZE;
   int K = (int)rg[BK_R_COUNT];
@@ -340,40 +341,51 @@ BK_FN void bk_norm_run(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_G
  * composite.  A coarse level's frame has a one-pixel margin: level pixel
  * (X, Y) covers full-resolution pixels [(X - 1) 2^v, X 2^v) across.
  *
- * Layer table lmeta, BK_LM_SIZE ints per layer: its level v, then for v = 0
- * its slot in the full-resolution scratch, for v > 0 the offset of its image
- * (lw x lh pixels, 4 floats each) in the coarse buffer `lod` and the
- * full-resolution slot of its highlights (-1: none), which keep their sharp
- * outline (src/splat/render.cpp, build_levels).
+ * A particle's level follows its own radius: a sprite of radius |R| >=
+ * 2 detail is drawn at level v = floor(log2(|R| / detail)) (so at 8-16
+ * level pixels for detail 8), smaller ones at full resolution.  A layer may
+ * so have a full-resolution part and coarse parts at several levels; its
+ * colour and coverage are their sum (sums of sprites), composited once.
+ *
+ * Layer table lmeta, BK_LM_SIZE ints per layer: its full-resolution slot in
+ * the scratch (-1: none), the count of its coarse parts, then per part its
+ * level v, the offset of its image (w x h pixels, 4 floats each) in the
+ * coarse buffer `lod` and the offset of its row flags (1: the row holds
+ * something); highlights of coarse parts (src/splat/render.cpp, build_levels)
+ * stay in the full-resolution slot and keep their sharp outline.
  * -------------------------------------------------------------------------*/
-#define BK_LM_LEVEL 0
-#define BK_LM_INDEX 1
-#define BK_LM_W 2
-#define BK_LM_H 3
-#define BK_LM_FULL 4
-#define BK_LM_FLAGS 5 /* offset of its row flags (1: the row holds something) */
-#define BK_LM_SIZE 6
+#define BK_LM_FULL 0
+#define BK_LM_NPART 1
+#define BK_LM_PART 2
+#define BK_LM_MAXPART 6 /* levels 1..6 */
+#define BK_LP_LEVEL 0
+#define BK_LP_INDEX 1
+#define BK_LP_W 2
+#define BK_LP_H 3
+#define BK_LP_FLAGS 4
+#define BK_LP_SIZE 5
+#define BK_LM_SIZE (BK_LM_PART + BK_LM_MAXPART * BK_LP_SIZE)
 
-/* A coarse layer's read-back for one full-resolution row y: the two level
- * rows it interpolates (offsets into lod) and the weight of the lower one;
- * returns 0 when both rows are empty (nothing to fetch on this row). */
+/* A coarse part's read-back for one full-resolution row y (m: its record):
+ * the two level rows it interpolates (offsets into lod) and the weight of
+ * the lower one; returns 0 when both rows are empty (nothing to fetch). */
 BK_FN int bk_lod_row(BK_GLOBAL const int* m, BK_GLOBAL const int* flags, int y, int* ra, int* rb, float* ty) {
-  int v = m[BK_LM_LEVEL], lw = m[BK_LM_W], lh = m[BK_LM_H];
+  int v = m[BK_LP_LEVEL], lw = m[BK_LP_W], lh = m[BK_LP_H];
   float w = ((float)y + 0.5f) / (float)(1 << v) + 0.5f; /* level coords, margin 1 */
   int y0 = (int)bk_floor(w);
   *ty = w - (float)y0;
   y0 = y0 < 0 ? 0 : (y0 > lh - 2 ? lh - 2 : y0);
-  BK_GLOBAL const int* f = flags + m[BK_LM_FLAGS];
-  *ra = m[BK_LM_INDEX] + 4 * y0 * lw;
+  BK_GLOBAL const int* f = flags + m[BK_LP_FLAGS];
+  *ra = m[BK_LP_INDEX] + 4 * y0 * lw;
   *rb = *ra + 4 * lw;
   return f[y0] | f[y0 + 1];
 }
 
-/* Layer colour and coverage of a coarse layer at full-resolution column x of
- * the row prepared by bk_lod_row. */
+/* Colour and coverage of a coarse part at full-resolution column x of the
+ * row prepared by bk_lod_row, added to o[4]. */
 BK_FN void bk_lod_fetch(BK_GLOBAL const float* lod, BK_GLOBAL const int* m, int ra, int rb, float ty, int x,
                         float* o) {
-  int v = m[BK_LM_LEVEL], lw = m[BK_LM_W];
+  int v = m[BK_LP_LEVEL], lw = m[BK_LP_W];
   float u = ((float)x + 0.5f) / (float)(1 << v) + 0.5f;
   int x0 = (int)bk_floor(u);
   float tx = u - (float)x0;
@@ -383,7 +395,7 @@ BK_FN void bk_lod_fetch(BK_GLOBAL const float* lod, BK_GLOBAL const int* m, int 
   for (int k = 0; k < 4; ++k) {
     float top = a[k] + (a[4 + k] - a[k]) * tx;
     float bot = b[k] + (b[4 + k] - b[k]) * tx;
-    o[k] = top + (bot - top) * ty;
+    o[k] += top + (bot - top) * ty;
   }
 }
 
@@ -458,8 +470,8 @@ BK_FN void bk_norm_list(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_
  * holds the hidden-background particles, docs/renderer.md); rowmax[grid * ph
  * + gy] is the largest footprint of a particle row, rmax the largest overall.
  * lay[p] is the particle's slot among the nslots full-resolution layers; the
- * nlayers layers composite in the order of lmeta, ncoarse of them drawn at
- * coarse levels (read from lod).
+ * nlayers layers composite in the order of lmeta; ncoarse counts their
+ * coarse parts (read from lod; 0: the slots are the layers).
  * D is this stripe's scratch: nslots * sh * (width + 1) * 4 floats. */
 BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLOBAL const float* geo,
                      BK_GLOBAL const float* nrm, BK_GLOBAL const int* lay, BK_GLOBAL const int* rowmax,
@@ -529,13 +541,20 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   for (int r = 0; r < sh; ++r) {
     float acc[4 * BK_MAX_LAYERS], all[4 * BK_MAX_LAYERS];
     for (int i = 0; i < 4 * nslots; ++i) acc[i] = 0.0f;
-    /* per layer on this row: 0 a full-resolution slot, 1 a coarse layer to
-     * read back, 2 a coarse layer empty here */
-    int kind[BK_MAX_LAYERS], ra[BK_MAX_LAYERS], rb[BK_MAX_LAYERS];
-    float ty[BK_MAX_LAYERS];
+    /* the coarse parts that hold something on this row */
+    int ne = 0, el[BK_MAX_LAYERS * BK_LM_MAXPART], ep[BK_MAX_LAYERS * BK_LM_MAXPART];
+    int ra[BK_MAX_LAYERS * BK_LM_MAXPART], rb[BK_MAX_LAYERS * BK_LM_MAXPART];
+    float ty[BK_MAX_LAYERS * BK_LM_MAXPART];
     for (int l = 0; ncoarse > 0 && l < nlayers; ++l) {
-      BK_GLOBAL const int* m = lmeta + BK_LM_SIZE * l;
-      kind[l] = m[BK_LM_LEVEL] == 0 ? 0 : (bk_lod_row(m, lodflags, y0 + r, &ra[l], &rb[l], &ty[l]) ? 1 : 2);
+      int np = lmeta[BK_LM_SIZE * l + BK_LM_NPART];
+      for (int j = 0; j < np; ++j) {
+        int off = BK_LM_SIZE * l + BK_LM_PART + BK_LP_SIZE * j;
+        if (bk_lod_row(lmeta + off, lodflags, y0 + r, &ra[ne], &rb[ne], &ty[ne])) {
+          el[ne] = l;
+          ep[ne] = off;
+          ++ne;
+        }
+      }
     }
     for (int x = 0; x < width; ++x) {
       for (int l = 0; l < nslots; ++l) {
@@ -547,23 +566,13 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       }
       const float* a = acc;
       if (ncoarse > 0) {
+        /* a layer: its full-resolution slot plus its coarse parts */
         for (int l = 0; l < nlayers; ++l) {
-          BK_GLOBAL const int* m = lmeta + BK_LM_SIZE * l;
+          int q = lmeta[BK_LM_SIZE * l + BK_LM_FULL];
           float* o = all + 4 * l;
-          if (kind[l] == 0) {
-            int q = m[BK_LM_INDEX];
-            for (int k = 0; k < 4; ++k) o[k] = acc[4 * q + k];
-            continue;
-          }
-          if (kind[l] == 1) {
-            bk_lod_fetch(lod, m, ra[l], rb[l], ty[l], x, o);
-          } else {
-            o[0] = o[1] = o[2] = o[3] = 0.0f;
-          }
-          int q = m[BK_LM_FULL];
-          if (q >= 0)
-            for (int k = 0; k < 4; ++k) o[k] += acc[4 * q + k];
+          for (int k = 0; k < 4; ++k) o[k] = q >= 0 ? acc[4 * q + k] : 0.0f;
         }
+        for (int e = 0; e < ne; ++e) bk_lod_fetch(lod, lmeta + ep[e], ra[e], rb[e], ty[e], x, all + 4 * el[e]);
         a = all;
       }
       float o[4];

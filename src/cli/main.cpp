@@ -6,6 +6,7 @@
 #include "cli/commands.h"
 #include "core/error.h"
 #include "core/version.h"
+#include "splat/render.h"
 
 #ifdef BOKEH_HAVE_COMPARE
 namespace bokeh {
@@ -35,6 +36,7 @@ void usage() {
 }  // namespace
 
 int main(int argc, char** argv) {
+  bokeh::retain_frame_memory();  // sequences reuse their frame buffers
   if (argc < 2 || !std::strcmp(argv[1], "--help") || !std::strcmp(argv[1], "-h") || !std::strcmp(argv[1], "help")) {
     usage();
     return argc < 2 ? 2 : 0;

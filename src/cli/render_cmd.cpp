@@ -688,7 +688,7 @@ int cmd_render(int argc, char** argv) {
     std::printf("soft layer edges: %ld shares given to a neighbouring layer\n", st.soft);
     std::printf("layers: %d, upper bounds (px):", st.layers);
     for (float u : st.layer_upper) std::printf(" %.2f", u);
-    std::printf("\nlevel per layer (v: drawn at 1/2^v):");
+    std::printf("\ncoarsest level per layer (v: its sprites of radius >= 2^v x detail drawn at 1/2^v):");
     for (int v : st.layer_level) std::printf(" %d", v);
     std::printf(", merged particles %ld\n", st.lod_particles);
   }

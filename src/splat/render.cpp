@@ -9,6 +9,7 @@
 #include <thread>
 
 #ifdef __linux__
+#include <malloc.h>
 #include <sys/mman.h>
 #endif
 
@@ -44,7 +45,7 @@ struct Particles {
   int nslots = 1;                // layers drawn at full resolution
   std::vector<int> lmeta;        // BK_LM_SIZE ints per layer
   std::vector<Level> levels;
-  int ncoarse = 0;               // layers drawn at a coarse level
+  int ncoarse = 0;               // coarse parts of layers (bokeh_splat.h, lmeta)
   size_t lod_floats = 0;
   size_t lod_rows = 0;           // row flags of the coarse layers
 };
@@ -824,18 +825,20 @@ void grid_reach(Particles& P, int threads) {
 
 int floordiv(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 
-// Levels of detail (docs/renderer.md): a layer whose smallest sprite radius
-// is at least 2^v * detail px is drawn at level v (1/2^v resolution), where
-// its sprites are still at least `detail` px across their radius.  Its
-// particles merge per 2^v x 2^v block (all grids) into one particle at the
-// block's energy centroid with the energy-weighted radius and the squeeze of
-// that film position; a block whose radii spread by more than 2^v px (one
-// coarse pixel: a depth edge inside the layer) keeps its particles, each
-// shrunk in place.  Particles that carry no energy are dropped.  A highlight
-// (a particle brighter than kHighlight times the mean of the rest of its
-// block, all layers) keeps full resolution and its sharp outline: it stays on
-// the full-resolution grid, in a full-resolution slot of its (coarse) layer.
-constexpr int kMaxLevel = 6;
+// Levels of detail (docs/renderer.md): a sprite of radius |R| >= 2 detail px
+// is drawn at level v = floor(log2(|R| / detail)) (1/2^v resolution), where
+// it is still at least `detail` px across its radius; a layer's particles so
+// fall into a full-resolution part and coarse parts, one per level, whose
+// sums make the layer.  A part's particles merge per 2^v x 2^v block (all
+// grids) into one particle at the block's energy centroid with the
+// energy-weighted radius and the squeeze of that film position; a block whose
+// radii spread by more than 2^v px (one coarse pixel: a depth edge inside the
+// layer) keeps its particles, each shrunk in place.  Particles that carry no
+// energy are dropped.  A highlight (a particle brighter than kHighlight times
+// the mean of the rest of its block, all layers) keeps full resolution and
+// its sharp outline: it stays on the full-resolution grid, in its layer's
+// full-resolution slot.
+constexpr int kMaxLevel = BK_LM_MAXPART;
 constexpr double kHighlight = 16.0;
 
 double particle_energy(const float* c) { return std::max(0.0, (double)c[0] + c[1] + c[2]); }
@@ -843,28 +846,36 @@ double particle_energy(const float* c) { return std::max(0.0, (double)c[0] + c[1
 void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
   const size_t np = (size_t)P.pw * P.ph, nall = np * P.ngrids;
   const int nrows_all = P.ph * P.ngrids;
-  std::vector<std::vector<float>> minr(threads, std::vector<float>(P.nlayers, INFINITY));
-  parallel_for(nrows_all, threads, [&](int row, int worker) {
-    for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
-      if (P.nrm[p] != 0.f) minr[worker][P.lay[p]] = std::min(minr[worker][P.lay[p]], std::fabs(P.geo[4 * p]));
-  });
-  std::vector<float> minR(P.nlayers, INFINITY);
-  for (auto& m : minr)
-    for (int l = 0; l < P.nlayers; ++l) minR[l] = std::min(minR[l], m[l]);
-  std::vector<int> lev(P.nlayers, 0);
+  // the finest level whose frame is still 4 px across
+  int vmax = 0;
   if (detail > 0.f)
-    for (int l = 0; l < P.nlayers; ++l) {
-      if (!std::isfinite(minR[l]) || minR[l] < 2.f * detail) continue;
-      int v = (int)std::floor(std::log2(minR[l] / detail));
-      while (v > 0 && (P.w >> v) < 4 && (P.h >> v) < 4) --v;
-      lev[l] = std::clamp(v, 0, kMaxLevel);
-    }
-  st.layer_level = lev;
+    while (vmax < kMaxLevel && ((P.w >> (vmax + 1)) >= 4 || (P.h >> (vmax + 1)) >= 4)) ++vmax;
+  // level v from |R| >= 2^v detail (v >= 1), by comparison: this runs per particle
+  float lim[kMaxLevel + 2];
+  for (int v = 0; v <= kMaxLevel + 1; ++v) lim[v] = v >= 1 && v <= vmax ? std::ldexp(detail, v) : INFINITY;
+  auto level_of = [&](float R) {
+    float a = std::fabs(R);
+    int v = 0;
+    while (a >= lim[v + 1]) ++v;
+    return v;
+  };
   // highlights of the coarse layers (they keep full resolution)
   std::vector<unsigned char> keep(nall, 0);
+  // which levels each layer uses (has[l * (kMaxLevel + 1) + v]), highlights apart
+  const int NL = kMaxLevel + 1;
+  std::vector<std::vector<unsigned char>> has_w(threads, std::vector<unsigned char>((size_t)P.nlayers * NL, 0));
+  parallel_for(nrows_all, threads, [&](int row, int worker) {
+    for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
+      if (P.nrm[p] != 0.f) has_w[worker][(size_t)P.lay[p] * NL + level_of(P.geo[4 * p])] = 1;
+  });
+  std::vector<unsigned char> has((size_t)P.nlayers * NL, 0);
+  for (auto& h : has_w)
+    for (size_t i = 0; i < has.size(); ++i) has[i] |= h[i];
   std::vector<unsigned char> has_hi(P.nlayers, 0);
-  for (int v = 1; v <= kMaxLevel; ++v) {
-    if (std::find(lev.begin(), lev.end(), v) == lev.end()) continue;
+  for (int v = 1; v <= vmax; ++v) {
+    bool any = false;
+    for (int l = 0; l < P.nlayers; ++l) any |= has[(size_t)l * NL + v] != 0;
+    if (!any) continue;
     const int B = 1 << v;
     const int nbx = (P.pw + B - 1) / B, nby = (P.ph + B - 1) / B;
     std::vector<std::vector<unsigned char>> hi_rows(threads, std::vector<unsigned char>(P.nlayers, 0));
@@ -881,7 +892,7 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
         for (int gy = y0; gy < y1; ++gy)
           for (int gx = 0; gx < P.pw; ++gx) {
             size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
-            if (P.nrm[p] == 0.f || lev[P.lay[p]] != v) continue;
+            if (P.nrm[p] == 0.f || level_of(P.geo[4 * p]) != v) continue;
             double e = particle_energy(&P.col[4 * p]);
             double rest = (E[gx / B] - e) / (B * B - 1);
             if (e > 0.0 && e > kHighlight * rest) {
@@ -893,27 +904,33 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
     for (auto& h : hi_rows)
       for (int l = 0; l < P.nlayers; ++l) has_hi[l] |= h[l];
   }
+  // a layer's full-resolution slot: for its level-0 particles and highlights
+  // (every layer when nothing is coarse: the slots are then the layers)
+  bool coarse = false;
+  for (int l = 0; l < P.nlayers; ++l)
+    for (int v = 1; v <= vmax; ++v) coarse |= has[(size_t)l * NL + v] != 0;
   P.lmeta.assign((size_t)BK_LM_SIZE * P.nlayers, 0);
   std::vector<int> slot(P.nlayers, -1), fslot(P.nlayers, -1);
   P.nslots = 0;
+  st.layer_level.assign(P.nlayers, 0);
   for (int l = 0; l < P.nlayers; ++l) {
-    P.lmeta[BK_LM_SIZE * l + BK_LM_FULL] = -1;
-    if (lev[l] == 0 || has_hi[l]) {
-      fslot[l] = P.nslots++;
-      P.lmeta[BK_LM_SIZE * l + (lev[l] == 0 ? BK_LM_INDEX : BK_LM_FULL)] = fslot[l];
-    }
+    if (!coarse || has[(size_t)l * NL] || has_hi[l]) fslot[l] = P.nslots++;
+    P.lmeta[BK_LM_SIZE * l + BK_LM_FULL] = fslot[l];
   }
   P.levels.clear();
   P.lod_floats = 0;
   P.lod_rows = 0;
   P.ncoarse = 0;
-  for (int v = 1; v <= kMaxLevel; ++v) {
+  for (int v = 1; v <= vmax; ++v) {
     Level Lv;
     Lv.v = v;
     for (int l = 0; l < P.nlayers; ++l)
-      if (lev[l] == v) {
+      if (has[(size_t)l * NL + v]) {
         slot[l] = (int)Lv.layers.size();
         Lv.layers.push_back(l);
+        st.layer_level[l] = v;
+      } else {
+        slot[l] = -1;
       }
     if (Lv.layers.empty()) continue;
     const int B = 1 << v;
@@ -924,12 +941,13 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
     Lv.obase = P.lod_floats;
     Lv.fbase = P.lod_rows;
     for (int k = 0; k < Lv.nslots; ++k) {
-      int* m = &P.lmeta[BK_LM_SIZE * Lv.layers[k]];
-      m[BK_LM_LEVEL] = v;
-      m[BK_LM_INDEX] = (int)(P.lod_floats + (size_t)k * Lv.lw * Lv.lh * 4);
-      m[BK_LM_W] = Lv.lw;
-      m[BK_LM_H] = Lv.lh;
-      m[BK_LM_FLAGS] = (int)(P.lod_rows + (size_t)k * Lv.lh);
+      int* ml = &P.lmeta[BK_LM_SIZE * Lv.layers[k]];
+      int* m = ml + BK_LM_PART + BK_LP_SIZE * ml[BK_LM_NPART]++;
+      m[BK_LP_LEVEL] = v;
+      m[BK_LP_INDEX] = (int)(P.lod_floats + (size_t)k * Lv.lw * Lv.lh * 4);
+      m[BK_LP_W] = Lv.lw;
+      m[BK_LP_H] = Lv.lh;
+      m[BK_LP_FLAGS] = (int)(P.lod_rows + (size_t)k * Lv.lh);
     }
     P.lod_floats += (size_t)Lv.nslots * Lv.lw * Lv.lh * 4;
     P.lod_rows += (size_t)Lv.nslots * Lv.lh;
@@ -956,7 +974,7 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
           for (int y = std::max(by * B, -P.pad); y < std::min(by * B + B, P.h + P.pad); ++y)
             for (int gx = 0; gx < P.pw; ++gx) {
               size_t p = (size_t)g * np + (size_t)(y + P.pad) * P.pw + gx;
-              if (P.nrm[p] == 0.f || lev[P.lay[p]] != v || keep[p]) continue;
+              if (P.nrm[p] == 0.f || keep[p] || level_of(P.geo[4 * p]) != v) continue;
               const float* c = &P.col[4 * p];
               if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f) continue;
               f(p, gx - P.pad, y);
@@ -1034,12 +1052,13 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
   parallel_for(nrows_all, threads, [&](int row, int worker) {
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p) {
       int l = P.lay[p];
-      if (lev[l] != 0 && !keep[p]) {
+      bool coarse_p = P.nrm[p] != 0.f && level_of(P.geo[4 * p]) != 0;
+      if (coarse_p && !keep[p]) {
         P.nrm[p] = 0.f;
         P.lay[p] = 0;
       } else {
-        P.lay[p] = fslot[l];
-        kept[worker] += lev[l] != 0 && P.nrm[p] != 0.f;
+        P.lay[p] = fslot[l] >= 0 ? fslot[l] : 0;  // (nrm 0 where a layer has no slot)
+        kept[worker] += coarse_p;
       }
     }
   });
@@ -1243,6 +1262,14 @@ std::mutex g_rt_mu;
 std::map<std::string, std::weak_ptr<ClRuntime>> g_rt;
 
 }  // namespace
+
+void retain_frame_memory() {
+#ifdef __GLIBC__
+  // large blocks from the heap rather than their own mappings, and no trimming
+  mallopt(M_MMAP_THRESHOLD, 1 << 30);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+#endif
+}
 
 std::shared_ptr<ClRuntime> shared_cl_runtime(const std::string& device, std::string* why) {
   std::lock_guard<std::mutex> lk(g_rt_mu);

@@ -79,7 +79,7 @@ struct RenderStats {
   long clamped = 0;             // radii clamped to the camera's max radius
   long hidden = 0;              // hidden-background particles added
   long snapped = 0;             // edge pixels moved to the depth of their colour's side
-  std::vector<int> layer_level; // per layer: 0 full resolution, v: drawn at 1/2^v
+  std::vector<int> layer_level; // per layer: its coarsest level (0: all at full resolution, v: some sprites at 1/2^v)
   long lod_particles = 0;       // merged particles of the coarse levels
   long lod_highlights = 0;      // highlights of coarse layers kept at full resolution
   long behind = 0;              // particles of the surface behind (FrameInput::behind_rgba)
@@ -118,6 +118,12 @@ struct FrameInput {
 // Renders; returns RGBA (width * height * 4).  Throws bokeh::Error.
 std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const Lens& lens,
                                 const RenderOptions& opt, RenderStats* stats = nullptr);
+
+// Asks the C allocator to keep freed frame-sized buffers for the next frame
+// instead of handing them back to the kernel (a fresh page costs a fault and
+// a zeroing: about 10% of a 1080p frame).  Process-wide; programs that render
+// several frames (sequences, benchmarks) call it once at start-up.
+void retain_frame_memory();
 
 // A reusable OpenCL runtime for repeated renders (benchmarks, sequences).
 // Returns nullptr (and the reason) when OpenCL is unavailable.
