@@ -72,10 +72,11 @@ TEST(LevelsOfDetail, IsolatedLightKeepsFullResolution) {
   }
 }
 
-// A bright patch (8 x 8 px, no highlight inside it) drawn at a coarse level
-// keeps its energy (1e-3) and centroid (0.05 px), and differs from the
-// full-resolution render by the coarse level's softer outline: relative L1
-// within 0.35 * 2^v / R (measured 0.014, 0.021, 0.015, 0.019 for R = 24, 40, 60, -30).
+// A bright patch (24 x 24 px: too large to be a highlight, whose window is
+// about 17 x 2^v px across) drawn at a coarse level keeps its energy (1e-3)
+// and centroid (0.05 px), and differs from the full-resolution render by the
+// coarse level's softer outline: relative L1 within 0.35 * 2^v / R (measured
+// 0.0059, 0.0099, 0.0049, 0.0046 for R = 24, 40, 60, -30).
 TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
   Camera cam = bt::artist_camera();
   cam.max_radius = 80;
@@ -84,13 +85,14 @@ TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
   for (C c : {C{24.f, 70, 60}, C{40.f, 100, 70}, C{60.f, 90, 80}, C{-30.f, 120, 60}}) {
     bt::Frame f(220, 180, (float)cam.focus, 0, 0, 0, 0);
     float z = (float)bt::depth_for_radius(cam, c.R, f.w);
-    for (int j = 0; j < 8; ++j)
-      for (int i = 0; i < 8; ++i) f.set(c.x + i, c.y + j, 2.f, 1.f, 0.5f, z);
-    const double E = 64 * 2.0;
+    for (int j = 0; j < 24; ++j)
+      for (int i = 0; i < 24; ++i) f.set(c.x + i, c.y + j, 2.f, 1.f, 0.5f, z);
+    const double E = 24 * 24 * 2.0;
     RenderStats st;
     auto fast = render_opt(f, cam, l, 8.f, false, false, &st);
     auto full = render_opt(f, cam, l, 0.f, false, false);
     ASSERT_GT(st.lod_particles, 0) << "R " << c.R << ": no coarse level used";
+    EXPECT_EQ(st.lod_highlights, 0) << "R " << c.R << ": the patch is no highlight";
     int v = *std::max_element(st.layer_level.begin(), st.layer_level.end());
     double e = channel_sum(fast, 0);
     EXPECT_NEAR(e, E, 1e-3 * E) << "R " << c.R;
@@ -137,6 +139,58 @@ TEST(LevelsOfDetail, TexturedSceneCloseToExactPath) {
   std::printf("relative RMS: fast vs exact %.4f, span vs exact %.4f, fast vs span %.4f\n", fe, se, ff);
   EXPECT_LT(ff, 0.03);
   EXPECT_LT(fe, se + 0.03);
+}
+
+// Levels follow each sprite's own radius, not its layer's range: one layer
+// (`--layers 1`) holding a receding plane from R = 4 to R = 40 px has a
+// full-resolution part and coarse parts at levels 1 and 2, summed before the
+// composite.  Against the full-resolution span path: the same energy (1e-3)
+// and relative L1 within 0.01 (measured 0.0017 on both paths); CPU = OpenCL
+// within test_splat's tolerance.
+TEST(LevelsOfDetail, LayerSpanningLevelsSumsItsParts) {
+  Camera cam = bt::artist_camera(2.0, 100.0);
+  cam.max_radius = 60;
+  Lens l = preset("vintage");
+  const int w = 192, h = 160;
+  bt::Frame f(w, h, 1.0f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      bool ch = ((x / 6) + (y / 6)) % 2;
+      double R = 4.0 + 36.0 * y / (h - 1);
+      f.set(x, y, ch ? 0.9f : 0.1f, 0.4f, (float)x / w, (float)bt::depth_for_radius(cam, R, w));
+    }
+  RenderOptions o;
+  o.max_layers = 1;
+  RenderStats st, stc;
+  o.path = RenderOptions::Path::Cpu;
+  o.detail = 8.f;
+  auto fast = render_frame(f.input(), cam, l, o, &st);
+  o.path = RenderOptions::Path::OpenCL;
+  auto fast_cl = render_frame(f.input(), cam, l, o, &stc);
+  o.path = RenderOptions::Path::Cpu;
+  o.detail = 0.f;
+  auto full = render_frame(f.input(), cam, l, o);
+  ASSERT_EQ(st.layers, 1);
+  EXPECT_EQ(st.layer_level[0], 2) << "the layer's coarsest part";
+  EXPECT_GT(st.lod_particles, 0);
+  for (int pass = 0; pass < 2; ++pass) {
+    const auto& a = pass ? fast_cl : fast;
+    double ea = 0, ef = 0, l1 = 0;
+    for (size_t i = 0; i < a.size(); i += 4) {
+      ea += a[i];
+      ef += full[i];
+      l1 += std::fabs(a[i] - full[i]);
+    }
+    std::printf("%s: energy %.6f of full resolution, relative L1 %.4f\n", pass ? "opencl" : "cpu", ea / ef, l1 / ef);
+    EXPECT_NEAR(ea / ef, 1.0, 1e-3);
+    EXPECT_LT(l1 / ef, 0.01);
+  }
+  double peak = 0;
+  for (float v : fast) peak = std::max(peak, (double)std::fabs(v));
+  size_t bad = 0;
+  for (size_t k = 0; k < fast.size(); ++k)
+    if (std::fabs(fast[k] - fast_cl[k]) > 1e-5 * std::fabs(fast[k]) + 2e-6 * peak) ++bad;
+  EXPECT_EQ(bad, 0u);
 }
 
 // Both paths draw the coarse levels with the same shared code: the same

@@ -835,9 +835,11 @@ int floordiv(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 // radii spread by more than 2^v px (one coarse pixel: a depth edge inside the
 // layer) keeps its particles, each shrunk in place.  Particles that carry no
 // energy are dropped.  A highlight (a particle brighter than kHighlight times
-// the mean of the rest of its block, all layers) keeps full resolution and
-// its sharp outline: it stays on the full-resolution grid, in its layer's
-// full-resolution slot.
+// the mean of the rest of the (2 detail + 1)^2 blocks around it, all layers
+// and grids: about its sprite's extent) keeps full resolution and its sharp
+// outline: it stays on the full-resolution grid, in its layer's
+// full-resolution slot.  Small lights (up to about (detail 2^v / 4)^2 px)
+// so keep sharp bokeh discs; a large bright area merges.
 constexpr int kMaxLevel = BK_LM_MAXPART;
 constexpr double kHighlight = 16.0;
 
@@ -878,24 +880,41 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
     if (!any) continue;
     const int B = 1 << v;
     const int nbx = (P.pw + B - 1) / B, nby = (P.ph + B - 1) / B;
-    std::vector<std::vector<unsigned char>> hi_rows(threads, std::vector<unsigned char>(P.nlayers, 0));
-    parallel_for(nby, threads, [&](int by, int worker) {
-      std::vector<double> E(nbx, 0.0);  // block energy, all layers, on the padded grid
-      const int y0 = by * B, y1 = std::min(P.ph, y0 + B);
+    // block energies (all layers and grids, the padded grid) and their
+    // summed-area table: S[(by + 1) (nbx + 1) + bx + 1] = sum over blocks <= (bx, by)
+    const size_t sw = (size_t)nbx + 1;
+    std::vector<double> S(sw * (nby + 1), 0.0);
+    parallel_for(nby, threads, [&](int by, int) {
+      double* row = &S[(by + 1) * sw + 1];
       for (int g = 0; g < P.ngrids; ++g)
-        for (int gy = y0; gy < y1; ++gy)
+        for (int gy = by * B; gy < std::min(P.ph, by * B + B); ++gy)
           for (int gx = 0; gx < P.pw; ++gx) {
             size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
-            if (P.nrm[p] != 0.f) E[gx / B] += particle_energy(&P.col[4 * p]);
+            if (P.nrm[p] != 0.f) row[gx / B] += particle_energy(&P.col[4 * p]);
           }
+      for (int bx = 1; bx < nbx; ++bx) row[bx] += row[bx - 1];
+    });
+    for (int by = 1; by <= nby; ++by)
+      for (size_t bx = 1; bx < sw; ++bx) S[by * sw + bx] += S[(by - 1) * sw + bx];
+    // a highlight: kHighlight times brighter than the mean of the rest of the
+    // window of (2 Wb + 1)^2 blocks around it, about its sprite's radius
+    const int Wb = std::max(1, (int)std::ceil(detail));
+    std::vector<std::vector<unsigned char>> hi_rows(threads, std::vector<unsigned char>(P.nlayers, 0));
+    parallel_for(nby, threads, [&](int by, int worker) {
+      const int ya = std::max(0, by - Wb), yb = std::min(nby - 1, by + Wb);
+      const double hpx = (double)(std::min(P.ph, (yb + 1) * B) - ya * B);
       for (int g = 0; g < P.ngrids; ++g)
-        for (int gy = y0; gy < y1; ++gy)
+        for (int gy = by * B; gy < std::min(P.ph, by * B + B); ++gy)
           for (int gx = 0; gx < P.pw; ++gx) {
             size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
             if (P.nrm[p] == 0.f || level_of(P.geo[4 * p]) != v) continue;
             double e = particle_energy(&P.col[4 * p]);
-            double rest = (E[gx / B] - e) / (B * B - 1);
-            if (e > 0.0 && e > kHighlight * rest) {
+            if (!(e > 0.0)) continue;
+            const int bx = gx / B, xa = std::max(0, bx - Wb), xb = std::min(nbx - 1, bx + Wb);
+            double sum = S[(yb + 1) * sw + xb + 1] - S[ya * sw + xb + 1] - S[(yb + 1) * sw + xa] + S[ya * sw + xa];
+            double area = hpx * (double)(std::min(P.pw, (xb + 1) * B) - xa * B);  // pixel positions
+            double rest = (sum - e) / std::max(1.0, area - 1.0);
+            if (e > kHighlight * rest) {
               keep[p] = 1;
               hi_rows[worker][P.lay[p]] = 1;
             }
