@@ -43,7 +43,7 @@ def panel(ax, rows, title, reference):
             ax.axhline(fl[0], color=col, ls="--", lw=0.8, label=f"{path} memory floor ({fl[0]:.1f} ms)")
     if reference:
         for (name, pts), mk in zip(REFERENCE.items(), ("s", "^", "v")):
-            ax.plot(list(pts.keys()), list(pts.values()), mk, color="gray", ls="none", label=f"{name} (platform.md)")
+            ax.plot(list(pts.keys()), list(pts.values()), mk, color="gray", ls="none", label=f"{name} (platform.md, a quieter machine)")
     ax.axhline(150, color="red", lw=0.8, ls="-.", label="speed target 150 ms")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
