@@ -72,6 +72,40 @@ TEST(LevelsOfDetail, IsolatedLightKeepsFullResolution) {
   }
 }
 
+// Lights a few pixels wide (6 x 6 px, off the level's block grid) on a dim
+// background at the same depth, drawn at a coarse level (detail 4: R = 12 at
+// level 1, R = 20 at level 2): a light in the frame and one cut by its top
+// edge keep full resolution (the edge pixels the padding repeats would make a
+// light on the border look as long as the padding), so the frame renders as
+// at full resolution where the lights are (relative L1 over the lights'
+// energy within 2e-3), while the background merges.
+TEST(LevelsOfDetail, SmallLightsAndBorderLightsKeepFullResolution) {
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 80;
+  Lens l = preset("vintage");
+  for (float R : {12.f, 20.f}) {
+    bt::Frame f(160, 120, (float)cam.focus, 0, 0, 0, 0);
+    const float z = (float)bt::depth_for_radius(cam, R, f.w);
+    for (int y = 0; y < f.h; ++y)
+      for (int x = 0; x < f.w; ++x) f.set(x, y, 0.01f, 0.01f, 0.01f, z);
+    const int lights[2][2] = {{61, 45}, {117, 0}};
+    for (auto& q : lights)
+      for (int j = 0; j < 6; ++j)
+        for (int i = 0; i < 6; ++i) f.set(q[0] + i, q[1] + j, 300.f, 280.f, 250.f, z);
+    RenderStats st;
+    auto fast = render_opt(f, cam, l, 4.f, false, false, &st);
+    auto full = render_opt(f, cam, l, 0.f, false, false);
+    ASSERT_GT(st.lod_particles, 0) << "R " << R << ": the background should merge";
+    EXPECT_GE(st.lod_highlights, 72) << "R " << R << ": every pixel of both lights is a highlight";
+    EXPECT_LT(st.lod_highlights, 72 + 6 * 40) << "R " << R << ": the background is no highlight";
+    double l1 = 0;
+    for (size_t i = 0; i < fast.size(); i += 4) l1 += std::fabs(fast[i] - full[i]);
+    const double E = 2 * 36 * 300.0;
+    std::printf("R %4.1f: highlights %ld, relative L1 vs full resolution %.5f\n", R, st.lod_highlights, l1 / E);
+    EXPECT_LT(l1 / E, 2e-3) << "R " << R;
+  }
+}
+
 // A bright patch (24 x 24 px: too large to be a highlight, whose window is
 // about 17 x 2^v px across) drawn at a coarse level keeps its energy (1e-3)
 // and centroid (0.05 px), and differs from the full-resolution render by the

@@ -690,7 +690,7 @@ int cmd_render(int argc, char** argv) {
     for (float u : st.layer_upper) std::printf(" %.2f", u);
     std::printf("\ncoarsest level per layer (v: its sprites of radius >= 2^v x detail drawn at 1/2^v):");
     for (int v : st.layer_level) std::printf(" %d", v);
-    std::printf(", merged particles %ld\n", st.lod_particles);
+    std::printf(", merged particles %ld, highlights kept at full resolution %ld\n", st.lod_particles, st.lod_highlights);
   }
   return 0;
 }

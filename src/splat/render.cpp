@@ -835,11 +835,12 @@ int floordiv(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 // radii spread by more than 2^v px (one coarse pixel: a depth edge inside the
 // layer) keeps its particles, each shrunk in place.  Particles that carry no
 // energy are dropped.  A highlight (a particle brighter than kHighlight times
-// the mean of the rest of the (2 detail + 1)^2 blocks around it, all layers
-// and grids: about its sprite's extent) keeps full resolution and its sharp
-// outline: it stays on the full-resolution grid, in its layer's
-// full-resolution slot.  Small lights (up to about (detail 2^v / 4)^2 px)
-// so keep sharp bokeh discs; a large bright area merges.
+// the mean of its surroundings, all layers and grids, the frame's own pixels:
+// the blocks about its sprite's extent and the blocks next to it, less the
+// 5 x 5 at its centre) keeps full resolution and its sharp outline: it stays
+// on the full-resolution grid, in its layer's full-resolution slot.  Lights
+// up to about 2^(v + 1) px wide so keep sharp bokeh discs; a large bright
+// area merges.
 constexpr int kMaxLevel = BK_LM_MAXPART;
 constexpr double kHighlight = 16.0;
 
@@ -880,15 +881,19 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
     if (!any) continue;
     const int B = 1 << v;
     const int nbx = (P.pw + B - 1) / B, nby = (P.ph + B - 1) / B;
-    // block energies (all layers and grids, the padded grid) and their
-    // summed-area table: S[(by + 1) (nbx + 1) + bx + 1] = sum over blocks <= (bx, by)
+    // block energies (all layers and grids, blocks of the padded grid, the
+    // frame's own pixels only: the padding repeats the edge pixels, so a
+    // light on the border would look as long as the padding is wide) and
+    // their summed-area table: S[(by + 1) (nbx + 1) + bx + 1] = sum over
+    // blocks <= (bx, by)
     const size_t sw = (size_t)nbx + 1;
+    const int fx0 = P.pad, fx1 = P.pad + P.w, fy0 = P.pad, fy1 = P.pad + P.h;  // the frame, grid coordinates
     std::vector<double> S(sw * (nby + 1), 0.0);
     parallel_for(nby, threads, [&](int by, int) {
       double* row = &S[(by + 1) * sw + 1];
       for (int g = 0; g < P.ngrids; ++g)
-        for (int gy = by * B; gy < std::min(P.ph, by * B + B); ++gy)
-          for (int gx = 0; gx < P.pw; ++gx) {
+        for (int gy = std::max(fy0, by * B); gy < std::min(fy1, by * B + B); ++gy)
+          for (int gx = fx0; gx < fx1; ++gx) {
             size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
             if (P.nrm[p] != 0.f) row[gx / B] += particle_energy(&P.col[4 * p]);
           }
@@ -896,13 +901,26 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
     });
     for (int by = 1; by <= nby; ++by)
       for (size_t bx = 1; bx < sw; ++bx) S[by * sw + bx] += S[(by - 1) * sw + bx];
-    // a highlight: kHighlight times brighter than the mean of the rest of the
-    // window of (2 Wb + 1)^2 blocks around it, about its sprite's radius
-    const int Wb = std::max(1, (int)std::ceil(detail));
+    // a highlight: kHighlight times brighter than the mean of its
+    // surroundings, the window of (2 Wb + 1)^2 blocks around it (about its
+    // sprite's radius), and than the mean of its near surroundings, the
+    // (2 Wo + 1)^2 blocks around it, both less the (2 Wi + 1)^2 blocks at its
+    // centre, where the rest of a light up to about 2^(v + 1) px wide lies.
+    // (A light much wider than the 2^v px the level softens a disc's rim by
+    // has a soft rim of its own: it reaches into the near surroundings and
+    // merges.)
+    const int Wi = 2, Wo = Wi + 2, Wb = std::max(Wo, (int)std::ceil(detail));
     std::vector<std::vector<unsigned char>> hi_rows(threads, std::vector<unsigned char>(P.nlayers, 0));
+    // energy and pixel positions (inside the frame) of the blocks [xa, xb] x [ya, yb]
+    auto box = [&](int xa, int xb, int ya, int yb) {
+      xa = std::max(0, xa); ya = std::max(0, ya); xb = std::min(nbx - 1, xb); yb = std::min(nby - 1, yb);
+      return S[(yb + 1) * sw + xb + 1] - S[ya * sw + xb + 1] - S[(yb + 1) * sw + xa] + S[ya * sw + xa];
+    };
+    auto box_area = [&](int xa, int xb, int ya, int yb) {
+      int w = std::min(fx1, (xb + 1) * B) - std::max(fx0, xa * B), h = std::min(fy1, (yb + 1) * B) - std::max(fy0, ya * B);
+      return (double)std::max(0, w) * (double)std::max(0, h);
+    };
     parallel_for(nby, threads, [&](int by, int worker) {
-      const int ya = std::max(0, by - Wb), yb = std::min(nby - 1, by + Wb);
-      const double hpx = (double)(std::min(P.ph, (yb + 1) * B) - ya * B);
       for (int g = 0; g < P.ngrids; ++g)
         for (int gy = by * B; gy < std::min(P.ph, by * B + B); ++gy)
           for (int gx = 0; gx < P.pw; ++gx) {
@@ -910,11 +928,13 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
             if (P.nrm[p] == 0.f || level_of(P.geo[4 * p]) != v) continue;
             double e = particle_energy(&P.col[4 * p]);
             if (!(e > 0.0)) continue;
-            const int bx = gx / B, xa = std::max(0, bx - Wb), xb = std::min(nbx - 1, bx + Wb);
-            double sum = S[(yb + 1) * sw + xb + 1] - S[ya * sw + xb + 1] - S[(yb + 1) * sw + xa] + S[ya * sw + xa];
-            double area = hpx * (double)(std::min(P.pw, (xb + 1) * B) - xa * B);  // pixel positions
-            double rest = (sum - e) / std::max(1.0, area - 1.0);
-            if (e > kHighlight * rest) {
+            // a padding particle is judged where the edge pixel it repeats lies
+            const int bx = std::min(std::max(gx, fx0), fx1 - 1) / B, cy = std::min(std::max(gy, fy0), fy1 - 1) / B;
+            const double ei = box(bx - Wi, bx + Wi, cy - Wi, cy + Wi), ai = box_area(bx - Wi, bx + Wi, cy - Wi, cy + Wi);
+            auto ring_mean = [&](int W) {
+              return (box(bx - W, bx + W, cy - W, cy + W) - ei) / std::max(1.0, box_area(bx - W, bx + W, cy - W, cy + W) - ai);
+            };
+            if (e > kHighlight * ring_mean(Wb) && e > kHighlight * ring_mean(Wo)) {
               keep[p] = 1;
               hi_rows[worker][P.lay[p]] = 1;
             }
