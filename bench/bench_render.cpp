@@ -242,7 +242,7 @@ int main(int argc, char** argv) {
   int w = 1920, h = 1080, reps = 3, layers = 16;
   std::string radii = "8,16,32,64", paths = "opencl,cpu", csv = "bench_render.csv", lens_name = "vintage";
   std::string frame = "ramp", modes = "fast,span";
-  float detail = 8.f;
+  float detail = bokeh::RenderOptions{}.detail;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
     auto next = [&]() -> std::string {

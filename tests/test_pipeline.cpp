@@ -351,7 +351,9 @@ float frac(float v) { return v - std::floor(v); }
 
 // diffuse + specular + emission == beauty before defocus, and after it within
 // 2e-6 of the frame's peak (float rounding of the difference-row prefix sums);
-// the depth and ID layers come out bit-identical, in their own parts.
+// the depth and ID layers come out bit-identical, in their own parts.  The
+// near surface (R = -8 px) is drawn at a coarse level at the default detail
+// (4): each layer merges and keeps highlights by the beauty's weights.
 TEST(Aov, PassesAddUpAfterDefocusAndDataIsBitIdentical) {
   const int n = AW * AH;
   std::vector<float> dr(n), dg(n), db(n), sr(n), sg(n), sb(n), er(n), eg(n), eb(n), br(n), bg(n), bb(n), ba(n), z(n),

@@ -846,7 +846,7 @@ constexpr double kHighlight = 16.0;
 
 double particle_energy(const float* c) { return std::max(0.0, (double)c[0] + c[1] + c[2]); }
 
-void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
+void build_levels(Particles& P, float detail, int threads, RenderStats& st, const float* weight_col) {
   const size_t np = (size_t)P.pw * P.ph, nall = np * P.ngrids;
   const int nrows_all = P.ph * P.ngrids;
   // the finest level whose frame is still 4 px across
@@ -895,7 +895,7 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
         for (int gy = std::max(fy0, by * B); gy < std::min(fy1, by * B + B); ++gy)
           for (int gx = fx0; gx < fx1; ++gx) {
             size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
-            if (P.nrm[p] != 0.f) row[gx / B] += particle_energy(&P.col[4 * p]);
+            if (P.nrm[p] != 0.f) row[gx / B] += particle_energy(&weight_col[4 * p]);
           }
       for (int bx = 1; bx < nbx; ++bx) row[bx] += row[bx - 1];
     });
@@ -926,7 +926,7 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
           for (int gx = 0; gx < P.pw; ++gx) {
             size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
             if (P.nrm[p] == 0.f || level_of(P.geo[4 * p]) != v) continue;
-            double e = particle_energy(&P.col[4 * p]);
+            double e = particle_energy(&weight_col[4 * p]);
             if (!(e > 0.0)) continue;
             // a padding particle is judged where the edge pixel it repeats lies
             const int bx = std::min(std::max(gx, fx0), fx1 - 1) / B, cy = std::min(std::max(gy, fy0), fy1 - 1) / B;
@@ -1015,14 +1015,18 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st) {
               size_t p = (size_t)g * np + (size_t)(y + P.pad) * P.pw + gx;
               if (P.nrm[p] == 0.f || keep[p] || level_of(P.geo[4 * p]) != v) continue;
               const float* c = &P.col[4 * p];
-              if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f) continue;
+              const float* wc = &weight_col[4 * p];
+              if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f && wc[0] == 0.f && wc[1] == 0.f &&
+                  wc[2] == 0.f && wc[3] == 0.f)
+                continue;
               f(p, gx - P.pad, y);
             }
       };
       members([&](size_t p, int x, int y) {
         Acc& a = acc[(size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]]];
         const float* c = &P.col[4 * p];
-        double e = particle_energy(c) + 1e-4 * std::max(0.f, c[3]) + 1e-30;
+        const float* wc = &weight_col[4 * p];
+        double e = particle_energy(wc) + 1e-4 * std::max(0.f, wc[3]) + 1e-30;
         for (int k = 0; k < 4; ++k) a.c[k] += c[k];
         a.e += e;
         a.ex += e * (x + 0.5);
@@ -1331,7 +1335,25 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   Particles P = prepare(in, cam, lens, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
                         opt.snap_edges, opt.soft_layers, st);
   P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
-  build_levels(P, opt.exact ? 0.f : opt.detail, thread_count(opt.threads), st);
+  const float detail = opt.exact ? 0.f : opt.detail;
+  // a colour layer guided by the beauty (in.guide) merges and keeps
+  // highlights as the beauty does, so the layers still add up to it: the
+  // weights are the beauty's particles, prepared alongside (the same
+  // decisions give the same grids)
+  std::vector<float> guide_col;
+  if (in.guide && detail > 0.f) {
+    FrameInput gi = in;
+    gi.rgba = in.guide;
+    gi.guide = nullptr;
+    RenderStats gst;
+    Particles G = prepare(gi, cam, lens, opt.max_layers, thread_count(opt.threads), opt.fill_hidden, opt.snap_edges,
+                          opt.soft_layers, gst);
+    if (G.col.size() != P.col.size())
+      throw Error("render: the guide's particles do not match the colour layer's (" + std::to_string(G.col.size()) +
+                  " and " + std::to_string(P.col.size()) + " floats)");
+    guide_col = std::move(G.col);
+  }
+  build_levels(P, detail, thread_count(opt.threads), st, guide_col.empty() ? P.col.data() : guide_col.data());
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
   std::vector<float> out;

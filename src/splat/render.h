@@ -51,12 +51,14 @@ struct RenderOptions {
   // evaluated pixel by pixel (O(R^2)).
   float span_radius = 0.5f;
   bool exact = false;
-  // Levels of detail (docs/renderer.md): a layer whose sprites all have a
-  // radius of at least 2^v * detail px is drawn at 1/2^v resolution (merged
-  // particles, bilinear read-back), so its sprites keep at least `detail` px.
-  // 0 draws every layer at full resolution (as does `exact`).  The default
-  // keeps coarse-level sprites at 8 px and more (docs/renderer.md).
-  float detail = 8.f;
+  // Levels of detail (docs/renderer.md): a sprite of radius at least
+  // 2^v * detail px (v >= 1) is drawn at 1/2^v resolution (merged particles,
+  // bilinear read-back), so it keeps a radius of `detail` to 2 * detail
+  // level pixels; highlights stay at full resolution.  0 draws every sprite at
+  // full resolution (as does `exact`).  The default, 4, is within 1% of the
+  // exact path's error against the ray-traced reference on every case of the
+  // blur sweep (README, "Speed").
+  float detail = 4.f;
   // Fill the background hidden behind nearer layers (docs/renderer.md).
   bool fill_hidden = true;
   // Give each pixel at a depth edge the depth of the side its colour belongs
