@@ -148,31 +148,37 @@ TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
 }
 
 // A textured scene (a receding plane from in focus to R = 40, a near block,
-// HDR lights): the fast path against the exact per-pixel path, against the
-// full-resolution span path, and the span path against the exact one.
+// HDR lights): the fast path (at detail 8 and at the default, 4) against the
+// exact per-pixel path, against the full-resolution span path, and the span
+// path against the exact one.  Relative RMS measured: fast vs span 0.0013
+// (detail 8) and 0.0037 (detail 4), bound 0.01; fast vs exact 0.0049 and
+// 0.0061 against the span path's own 0.0048, bound that + 0.005.
 TEST(LevelsOfDetail, TexturedSceneCloseToExactPath) {
   Camera cam = bt::artist_camera(2.0, 100.0);
   cam.max_radius = 60;
   Lens l = preset("vintage");
   bt::Frame f = textured(192, 144, cam);
-  RenderStats st;
-  auto fast = render_opt(f, cam, l, 8.f, false, false, &st);
   auto full = render_opt(f, cam, l, 0.f, false, false);
   auto exact = render_opt(f, cam, l, 0.f, true, false);
-  ASSERT_GT(st.lod_particles, 0);
-  auto rms = [&](const std::vector<float>& a, const std::vector<float>& b) {
-    double s = 0, m = 0;
-    for (size_t i = 0; i < a.size(); ++i) {
-      if (i % 4 == 3) continue;
-      s += (a[i] - b[i]) * (a[i] - b[i]);
-      m += b[i];
-    }
-    return std::sqrt(s / (a.size() * 0.75)) / (m / (a.size() * 0.75));
-  };
-  double fe = rms(fast, exact), se = rms(full, exact), ff = rms(fast, full);
-  std::printf("relative RMS: fast vs exact %.4f, span vs exact %.4f, fast vs span %.4f\n", fe, se, ff);
-  EXPECT_LT(ff, 0.03);
-  EXPECT_LT(fe, se + 0.03);
+  for (float detail : {8.f, RenderOptions{}.detail}) {
+    RenderStats st;
+    auto fast = render_opt(f, cam, l, detail, false, false, &st);
+    ASSERT_GT(st.lod_particles, 0);
+    auto rms = [&](const std::vector<float>& a, const std::vector<float>& b) {
+      double s = 0, m = 0;
+      for (size_t i = 0; i < a.size(); ++i) {
+        if (i % 4 == 3) continue;
+        s += (a[i] - b[i]) * (a[i] - b[i]);
+        m += b[i];
+      }
+      return std::sqrt(s / (a.size() * 0.75)) / (m / (a.size() * 0.75));
+    };
+    double fe = rms(fast, exact), se = rms(full, exact), ff = rms(fast, full);
+    std::printf("detail %g: relative RMS: fast vs exact %.4f, span vs exact %.4f, fast vs span %.4f\n", detail, fe,
+                se, ff);
+    EXPECT_LT(ff, 0.01) << "detail " << detail;
+    EXPECT_LT(fe, se + 0.005) << "detail " << detail;
+  }
 }
 
 // Levels follow each sprite's own radius, not its layer's range: one layer
@@ -235,24 +241,26 @@ TEST(LevelsOfDetail, CpuAndOpenCLAgreeAndRepeat) {
   cam.max_radius = 60;
   Lens l = preset("vintage");
   bt::Frame f = textured(192, 144, cam);
-  RenderStats st;
-  auto a = render_opt(f, cam, l, 8.f, false, false, &st);
-  auto b = render_opt(f, cam, l, 8.f, false, true);
-  ASSERT_GT(st.lod_particles, 0);
-  double peak = 0;
-  for (float v : a) peak = std::max(peak, (double)std::fabs(v));
-  size_t bad = 0;
-  double worst = 0;
-  for (size_t k = 0; k < a.size(); ++k) {
-    double d = std::fabs(a[k] - b[k]);
-    worst = std::max(worst, d / peak);
-    if (d > 1e-5 * std::fabs(a[k]) + 2e-6 * peak) ++bad;
+  for (float detail : {8.f, RenderOptions{}.detail}) {
+    RenderStats st;
+    auto a = render_opt(f, cam, l, detail, false, false, &st);
+    auto b = render_opt(f, cam, l, detail, false, true);
+    ASSERT_GT(st.lod_particles, 0);
+    double peak = 0;
+    for (float v : a) peak = std::max(peak, (double)std::fabs(v));
+    size_t bad = 0;
+    double worst = 0;
+    for (size_t k = 0; k < a.size(); ++k) {
+      double d = std::fabs(a[k] - b[k]);
+      worst = std::max(worst, d / peak);
+      if (d > 1e-5 * std::fabs(a[k]) + 2e-6 * peak) ++bad;
+    }
+    EXPECT_EQ(bad, 0u) << "detail " << detail << ": worst difference / peak " << worst;
+    auto a2 = render_opt(f, cam, l, detail, false, false);
+    auto b2 = render_opt(f, cam, l, detail, false, true);
+    EXPECT_EQ(0, std::memcmp(a.data(), a2.data(), a.size() * sizeof(float))) << "cpu, detail " << detail;
+    EXPECT_EQ(0, std::memcmp(b.data(), b2.data(), b.size() * sizeof(float))) << "opencl, detail " << detail;
   }
-  EXPECT_EQ(bad, 0u) << "worst difference / peak " << worst;
-  auto a2 = render_opt(f, cam, l, 8.f, false, false);
-  auto b2 = render_opt(f, cam, l, 8.f, false, true);
-  EXPECT_EQ(0, std::memcmp(a.data(), a2.data(), a.size() * sizeof(float))) << "cpu";
-  EXPECT_EQ(0, std::memcmp(b.data(), b2.data(), b.size() * sizeof(float))) << "opencl";
 }
 
 // The span path's normalisation is analytic (bk_span_area): every pixel row
@@ -302,7 +310,7 @@ TEST(Precision, RowSumsLeaveNoStreakRightOfBrightLights) {
   float z = (float)bt::depth_for_radius(cam, 60.0, w);
   bt::Frame f(w, h, z, 1e-3f, 1e-3f, 1e-3f);
   for (int k = 0; k < 8; ++k) f.set(100 + 37 * k, 24, 2e4f, 2e4f, 2e4f, z);
-  for (float detail : {0.f, 8.f}) {
+  for (float detail : {0.f, 8.f, RenderOptions{}.detail}) {
     RenderOptions o;
     o.path = RenderOptions::Path::Cpu;
     o.detail = detail;

@@ -3,7 +3,10 @@
 line per path and mode, the memory floor dashed, and the reference methods
 that ../shared/docs/platform.md measured on this machine for a plain disc.
 
-    tools/plot_bench.py OUT.png CONSTANT.csv RAMP.csv
+    tools/plot_bench.py OUT.png CONSTANT.csv RAMP.csv [MORE_RAMP.csv ...]
+
+MORE_RAMP.csv: further runs of the ramp frame (another --detail, say), drawn
+thin on its panel for comparison.
 """
 import csv
 import sys
@@ -26,7 +29,12 @@ def load(path):
         return list(csv.DictReader(f))
 
 
-def panel(ax, rows, title, reference):
+def detail_of(rows, path, mode):
+    d = [r.get("detail", "") for r in rows if r["path"] == path and r["mode"] == mode]
+    return f"{float(d[0]):g}" if d and d[0] != "" else "?"
+
+
+def panel(ax, rows, title, reference, extra=()):
     styles = {("opencl", "fast"): ("C0", "-"), ("opencl", "span"): ("C0", ":"),
               ("cpu", "fast"): ("C1", "-"), ("cpu", "span"): ("C1", ":"),
               ("opencl", "exact"): ("C0", "-."), ("cpu", "exact"): ("C1", "-.")}
@@ -35,8 +43,16 @@ def panel(ax, rows, title, reference):
                      if r["path"] == path and r["mode"] == mode)
         if not pts:
             continue
-        label = f"{path} {mode}" + (" (--detail 8)" if mode == "fast" else " (--detail 0)" if mode == "span" else "")
+        label = f"{path} {mode}" + (f" (--detail {detail_of(rows, path, mode)}, default)" if mode == "fast"
+                                    else " (--detail 0)" if mode == "span" else "")
         ax.plot([p[0] for p in pts], [p[1] for p in pts], ls, color=col, marker="o", label=label)
+    for more, mk in zip(extra, ("x", "+", "1", "2")):
+        for path, col in (("opencl", "C0"), ("cpu", "C1")):
+            pts = sorted((float(r["r_max"]), float(r["median_ms"])) for r in more
+                         if r["path"] == path and r["mode"] == "fast")
+            if pts:
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], "-", lw=0.8, alpha=0.6, color=col, marker=mk,
+                        label=f"{path} fast --detail {detail_of(more, path, 'fast')}")
     for path, col in (("opencl", "C0"), ("cpu", "C1")):
         fl = [float(r["median_ms"]) for r in rows if r["path"] == path and r["mode"] == "floor"]
         if fl:
@@ -53,17 +69,20 @@ def panel(ax, rows, title, reference):
     ax.set_ylabel("ms per 1920 x 1080 frame")
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="center right", bbox_to_anchor=(1.0, 0.42))
+    # below the constant frame's curves, above its floors
+    ax.legend(fontsize=7, loc="lower right" if reference else "center right",
+              bbox_to_anchor=(1.0, 0.1) if reference else (1.0, 0.42))
 
 
 def main():
     out, const_csv, ramp_csv = sys.argv[1:4]
     c, r = load(const_csv), load(ramp_csv)
+    extra = [load(p) for p in sys.argv[4:]]
     cpu = c[0]["cpu"] if c else ""
     fig, axes = plt.subplots(1, 2, figsize=(12, 5))
     panel(axes[0], c, "every pixel blurred by R, round aperture, flat profile", True)
     panel(axes[1], r, "receding textured ground (radii -R/2 .. R), full lens model:\n"
-                      "tabulated profile, 7 curved blades, cat's eye 0.35", False)
+                      "tabulated profile, 7 curved blades, cat's eye 0.35", False, extra)
     fig.suptitle(f"bench_render, {cpu}, 2 cores, PoCL 3.1 on the CPU", fontsize=11)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
