@@ -483,6 +483,12 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   const int rstride = 4 * (width + 1);
   const int lstride = sh * rstride;
   for (int i = 0; i < nslots * lstride; ++i) D[i] = 0.0f;
+  /* per slot, the stripe rows [slo, shi] its sprites write (the rest stay 0) */
+  int slo[BK_MAX_LAYERS], shi[BK_MAX_LAYERS];
+  for (int l = 0; l < nslots; ++l) {
+    slo[l] = sh;
+    shi[l] = -1;
+  }
   /* particle rows that can reach the stripe */
   int g0 = y0 + pad - rmax, g1 = y0 + sh - 1 + pad + rmax;
   if (g0 < 0) g0 = 0;
@@ -505,6 +511,11 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       int cx = gx - pad;
       if (cx + h < 0 || cx - h > width - 1) continue;
       BK_GLOBAL float* Dl = D + lay[p] * lstride + (gy + dy0 - pad - y0) * rstride;
+      {
+        int l = lay[p], r0 = gy + dy0 - pad - y0, r1 = gy + dy1 - pad - y0;
+        slo[l] = r0 < slo[l] ? r0 : slo[l];
+        shi[l] = r1 > shi[l] ? r1 : shi[l];
+      }
       float c[4] = {col[4 * p], col[4 * p + 1], col[4 * p + 2], col[4 * p + 3]};
       if (n < 0.0f) { /* a point: its own pixel */
         if (dy0 <= 0 && dy1 >= 0 && cx >= 0 && cx < width) {
@@ -537,27 +548,45 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       }
     }
   }
-  /* prefix sums along each row, then the front-to-back composite */
+  /* prefix sums along each row, then the front-to-back composite, over the
+   * slots and layers that hold something on the row (the others are zero
+   * there and the composite would skip them: the same result) */
   for (int r = 0; r < sh; ++r) {
     float acc[4 * BK_MAX_LAYERS], all[4 * BK_MAX_LAYERS];
+    int act[BK_MAX_LAYERS], nact = 0;
+    for (int l = 0; l < nslots; ++l)
+      if (slo[l] <= r && r <= shi[l]) act[nact++] = l;
     for (int i = 0; i < 4 * nslots; ++i) acc[i] = 0.0f;
     /* the coarse parts that hold something on this row */
     int ne = 0, el[BK_MAX_LAYERS * BK_LM_MAXPART], ep[BK_MAX_LAYERS * BK_LM_MAXPART];
     int ra[BK_MAX_LAYERS * BK_LM_MAXPART], rb[BK_MAX_LAYERS * BK_LM_MAXPART];
     float ty[BK_MAX_LAYERS * BK_LM_MAXPART];
-    for (int l = 0; ncoarse > 0 && l < nlayers; ++l) {
-      int np = lmeta[BK_LM_SIZE * l + BK_LM_NPART];
-      for (int j = 0; j < np; ++j) {
-        int off = BK_LM_SIZE * l + BK_LM_PART + BK_LP_SIZE * j;
-        if (bk_lod_row(lmeta + off, lodflags, y0 + r, &ra[ne], &rb[ne], &ty[ne])) {
-          el[ne] = l;
-          ep[ne] = off;
-          ++ne;
+    /* the live layers in composite order: live[j] is layer lv[j] (its
+     * full-resolution slot lq[j], -1 when none or inactive here) */
+    int nlive = 0, lv[BK_MAX_LAYERS], lq[BK_MAX_LAYERS];
+    if (ncoarse > 0) {
+      for (int l = 0; l < nlayers; ++l) {
+        int q = lmeta[BK_LM_SIZE * l + BK_LM_FULL];
+        int qa = q >= 0 && slo[q] <= r && r <= shi[q] ? q : -1;
+        int np = lmeta[BK_LM_SIZE * l + BK_LM_NPART], first = ne;
+        for (int j = 0; j < np; ++j) {
+          int off = BK_LM_SIZE * l + BK_LM_PART + BK_LP_SIZE * j;
+          if (bk_lod_row(lmeta + off, lodflags, y0 + r, &ra[ne], &rb[ne], &ty[ne])) {
+            el[ne] = nlive;
+            ep[ne] = off;
+            ++ne;
+          }
+        }
+        if (qa >= 0 || ne > first) {
+          lv[nlive] = l;
+          lq[nlive] = qa;
+          ++nlive;
         }
       }
     }
     for (int x = 0; x < width; ++x) {
-      for (int l = 0; l < nslots; ++l) {
+      for (int j = 0; j < nact; ++j) {
+        int l = act[j];
         BK_GLOBAL const float* d = D + l * lstride + r * rstride + 4 * x;
         acc[4 * l] += d[0];
         acc[4 * l + 1] += d[1];
@@ -565,18 +594,26 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
         acc[4 * l + 3] += d[3];
       }
       const float* a = acc;
+      int na = nlayers;
       if (ncoarse > 0) {
         /* a layer: its full-resolution slot plus its coarse parts */
-        for (int l = 0; l < nlayers; ++l) {
-          int q = lmeta[BK_LM_SIZE * l + BK_LM_FULL];
-          float* o = all + 4 * l;
+        for (int j = 0; j < nlive; ++j) {
+          int q = lq[j];
+          float* o = all + 4 * j;
           for (int k = 0; k < 4; ++k) o[k] = q >= 0 ? acc[4 * q + k] : 0.0f;
         }
         for (int e = 0; e < ne; ++e) bk_lod_fetch(lod, lmeta + ep[e], ra[e], rb[e], ty[e], x, all + 4 * el[e]);
         a = all;
+        na = nlive;
+      } else if (nact < nlayers) {
+        /* the slots are the layers, in order */
+        for (int j = 0; j < nact; ++j)
+          for (int k = 0; k < 4; ++k) all[4 * j + k] = acc[4 * act[j] + k];
+        a = all;
+        na = nact;
       }
       float o[4];
-      bk_composite(a, nlayers, o);
+      bk_composite(a, na, o);
       BK_GLOBAL float* op = out + 4 * ((y0 + r) * width + x);
       op[0] = o[0];
       op[1] = o[1];
