@@ -561,10 +561,14 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
     int ne = 0, el[BK_MAX_LAYERS * BK_LM_MAXPART], ep[BK_MAX_LAYERS * BK_LM_MAXPART];
     int ra[BK_MAX_LAYERS * BK_LM_MAXPART], rb[BK_MAX_LAYERS * BK_LM_MAXPART];
     float ty[BK_MAX_LAYERS * BK_LM_MAXPART];
-    /* the live layers in composite order: live[j] is layer lv[j] (its
-     * full-resolution slot lq[j], -1 when none or inactive here) */
-    int nlive = 0, lv[BK_MAX_LAYERS], lq[BK_MAX_LAYERS];
-    if (ncoarse > 0) {
+    /* the layers live on this row, in composite order: live layer j reads
+     * full-resolution slot lq[j] (-1: none, or nothing on this row) and the
+     * coarse parts e with el[e] == j */
+    int nlive = 0, lq[BK_MAX_LAYERS];
+    if (ncoarse == 0) {
+      /* the slots are the layers, in order */
+      for (int j = 0; j < nact; ++j) lq[nlive++] = act[j];
+    } else {
       for (int l = 0; l < nlayers; ++l) {
         int q = lmeta[BK_LM_SIZE * l + BK_LM_FULL];
         int qa = q >= 0 && slo[q] <= r && r <= shi[q] ? q : -1;
@@ -577,11 +581,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
             ++ne;
           }
         }
-        if (qa >= 0 || ne > first) {
-          lv[nlive] = l;
-          lq[nlive] = qa;
-          ++nlive;
-        }
+        if (qa >= 0 || ne > first) lq[nlive++] = qa;
       }
     }
     for (int x = 0; x < width; ++x) {
@@ -595,8 +595,8 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       }
       const float* a = acc;
       int na = nlayers;
-      if (ncoarse > 0) {
-        /* a layer: its full-resolution slot plus its coarse parts */
+      if (ncoarse > 0 || nlive < nlayers) {
+        /* a live layer: its full-resolution slot plus its coarse parts */
         for (int j = 0; j < nlive; ++j) {
           int q = lq[j];
           float* o = all + 4 * j;
@@ -605,12 +605,6 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
         for (int e = 0; e < ne; ++e) bk_lod_fetch(lod, lmeta + ep[e], ra[e], rb[e], ty[e], x, all + 4 * el[e]);
         a = all;
         na = nlive;
-      } else if (nact < nlayers) {
-        /* the slots are the layers, in order */
-        for (int j = 0; j < nact; ++j)
-          for (int k = 0; k < 4; ++k) all[4 * j + k] = acc[4 * act[j] + k];
-        a = all;
-        na = nact;
       }
       float o[4];
       bk_composite(a, na, o);

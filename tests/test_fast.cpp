@@ -106,10 +106,10 @@ TEST(LevelsOfDetail, SmallLightsAndBorderLightsKeepFullResolution) {
   }
 }
 
-// A bright patch (24 x 24 px: too large to be a highlight, whose window is
-// about 17 x 2^v px across) drawn at a coarse level keeps its energy (1e-3)
-// and centroid (0.05 px), and differs from the full-resolution render by the
-// coarse level's softer outline: relative L1 within 0.35 * 2^v / R (measured
+// A bright patch (24 x 24 px: too large to be a highlight, it reaches into
+// the ring of blocks next to its centre) drawn at a coarse level keeps its
+// energy (1e-3) and centroid (0.05 px), and differs from the full-resolution
+// render by the coarse level's softer outline: relative L1 within 0.35 * 2^v / R (measured
 // 0.0059, 0.0099, 0.0049, 0.0046 for R = 24, 40, 60, -30).
 TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
   Camera cam = bt::artist_camera();
@@ -160,19 +160,19 @@ TEST(LevelsOfDetail, TexturedSceneCloseToExactPath) {
   bt::Frame f = textured(192, 144, cam);
   auto full = render_opt(f, cam, l, 0.f, false, false);
   auto exact = render_opt(f, cam, l, 0.f, true, false);
+  auto rms = [&](const std::vector<float>& a, const std::vector<float>& b) {
+    double s = 0, m = 0;
+    for (size_t i = 0; i < a.size(); ++i) {
+      if (i % 4 == 3) continue;
+      s += (a[i] - b[i]) * (a[i] - b[i]);
+      m += b[i];
+    }
+    return std::sqrt(s / (a.size() * 0.75)) / (m / (a.size() * 0.75));
+  };
   for (float detail : {8.f, RenderOptions{}.detail}) {
     RenderStats st;
     auto fast = render_opt(f, cam, l, detail, false, false, &st);
     ASSERT_GT(st.lod_particles, 0);
-    auto rms = [&](const std::vector<float>& a, const std::vector<float>& b) {
-      double s = 0, m = 0;
-      for (size_t i = 0; i < a.size(); ++i) {
-        if (i % 4 == 3) continue;
-        s += (a[i] - b[i]) * (a[i] - b[i]);
-        m += b[i];
-      }
-      return std::sqrt(s / (a.size() * 0.75)) / (m / (a.size() * 0.75));
-    };
     double fe = rms(fast, exact), se = rms(full, exact), ff = rms(fast, full);
     std::printf("detail %g: relative RMS: fast vs exact %.4f, span vs exact %.4f, fast vs span %.4f\n", detail, fe,
                 se, ff);
