@@ -443,7 +443,11 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
         if (own[i] >= 0 && own[i] < l && hl[i] < 0) { need = true; break; }
       }
     if (!need) continue;
-    for (int y = by0[l]; y <= by1[l]; ++y)
+    // per row of cells (each cell's sum in the same order as a serial pass)
+    std::vector<unsigned char> any_w(threads, 0);
+    parallel_for(by1[l] / cs - by0[l] / cs + 1, threads, [&](int cr, int worker) {
+     const int cyr = by0[l] / cs + cr;
+     for (int y = std::max(by0[l], cyr * cs); y <= std::min(by1[l], cyr * cs + cs - 1); ++y)
       for (int x = bx0[l]; x <= bx1[l]; ++x) {
         size_t i = (size_t)y * w + x;
         if (own[i] != l) continue;
@@ -460,8 +464,10 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
         b[3] += rgba[4 * i + 3];
         b[4] += R[i];
         b[5] += 1.f;
-        any = true;
+        any_w[worker] = 1;
       }
+    });
+    for (unsigned char a : any_w) any |= a != 0;
     if (!any || !need) continue;
     lev.push_back(std::move(base));
     lw.push_back(cw);
@@ -470,9 +476,12 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       int pw2 = (lw.back() + 1) / 2, ph2 = (lh.back() + 1) / 2;
       std::vector<float> up((size_t)pw2 * ph2 * 6, 0.f);
       const auto& dn = lev.back();
-      for (int y = 0; y < lh.back(); ++y)
-        for (int x = 0; x < lw.back(); ++x)
-          for (int k = 0; k < 6; ++k) up[((size_t)(y / 2) * pw2 + x / 2) * 6 + k] += dn[((size_t)y * lw.back() + x) * 6 + k];
+      const int dw = lw.back(), dh = lh.back();
+      parallel_for(ph2, (size_t)pw2 * ph2 >= 4096 ? threads : 1, [&](int uy, int) {
+        for (int y = 2 * uy; y < std::min(dh, 2 * uy + 2); ++y)
+          for (int x = 0; x < dw; ++x)
+            for (int k = 0; k < 6; ++k) up[((size_t)(y / 2) * pw2 + x / 2) * 6 + k] += dn[((size_t)y * dw + x) * 6 + k];
+      });
       lev.push_back(std::move(up));
       lw.push_back(pw2);
       lh.push_back(ph2);
@@ -499,17 +508,21 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
           double dist = (double)cs * (1 << k);
           if (dist > reach_max) break;
           int cx = cx0 >> k, cy = cy0 >> k;
+          // the particle count first: most levels fail on it
+          const int qx0 = std::max(cx - 1, 0), qx1 = std::min(cx + 1, lw[k] - 1);
+          const int qy0 = std::max(cy - 1, 0), qy1 = std::min(cy + 1, lh[k] - 1);
+          double n = 0;
+          for (int qy = qy0; qy <= qy1; ++qy)
+            for (int qx = qx0; qx <= qx1; ++qx) n += lev[k][((size_t)qy * lw[k] + qx) * 6 + 5];
+          if (n <= 0) continue;
+          double area = 9.0 * cs * cs * (double)(1 << k) * (1 << k);
+          if (n < 0.1 * area) continue;
           double a[6] = {0, 0, 0, 0, 0, 0};
-          for (int dy = -1; dy <= 1; ++dy)
-            for (int dx = -1; dx <= 1; ++dx) {
-              int qx = cx + dx, qy = cy + dy;
-              if (qx < 0 || qy < 0 || qx >= lw[k] || qy >= lh[k]) continue;
+          for (int qy = qy0; qy <= qy1; ++qy)
+            for (int qx = qx0; qx <= qx1; ++qx) {
               const float* c = &lev[k][((size_t)qy * lw[k] + qx) * 6];
               for (int j = 0; j < 6; ++j) a[j] += c[j];
             }
-          if (a[5] <= 0) continue;
-          double area = 9.0 * cs * cs * (double)(1 << k) * (1 << k);
-          if (a[5] < 0.1 * area) continue;
           size_t ci = (size_t)cy0 * cw + cx0;
           for (int j = 0; j < 5; ++j) cell[ci * 5 + j] = (float)(a[j] / a[5]);
           cell_lev[ci] = (int)k;
@@ -867,9 +880,16 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st, cons
   // which levels each layer uses (has[l * (kMaxLevel + 1) + v]), highlights apart
   const int NL = kMaxLevel + 1;
   std::vector<std::vector<unsigned char>> has_w(threads, std::vector<unsigned char>((size_t)P.nlayers * NL, 0));
+  // every particle's level, once (kNoLevel: no particle)
+  constexpr unsigned char kNoLevel = 255;
+  std::vector<unsigned char> plev(nall, kNoLevel);
   parallel_for(nrows_all, threads, [&](int row, int worker) {
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
-      if (P.nrm[p] != 0.f) has_w[worker][(size_t)P.lay[p] * NL + level_of(P.geo[4 * p])] = 1;
+      if (P.nrm[p] != 0.f) {
+        int v = level_of(P.geo[4 * p]);
+        plev[p] = (unsigned char)v;
+        has_w[worker][(size_t)P.lay[p] * NL + v] = 1;
+      }
   });
   std::vector<unsigned char> has((size_t)P.nlayers * NL, 0);
   for (auto& h : has_w)
@@ -920,25 +940,37 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st, cons
       int w = std::min(fx1, (xb + 1) * B) - std::max(fx0, xa * B), h = std::min(fy1, (yb + 1) * B) - std::max(fy0, ya * B);
       return (double)std::max(0, w) * (double)std::max(0, h);
     };
+    // the test depends on a particle only through its energy and its block:
+    // each block's threshold, once (the blocks inside the frame: a padding
+    // particle is judged where the edge pixel it repeats lies)
+    const int tbx0 = fx0 / B, tbx1 = (fx1 - 1) / B, tby0 = fy0 / B, tby1 = (fy1 - 1) / B;
+    const int tw = tbx1 - tbx0 + 1;
+    std::vector<double> thr((size_t)tw * (tby1 - tby0 + 1));
+    parallel_for(tby1 - tby0 + 1, threads, [&](int r, int) {
+      const int cy = tby0 + r;
+      for (int bx = tbx0; bx <= tbx1; ++bx) {
+        const double ei = box(bx - Wi, bx + Wi, cy - Wi, cy + Wi), ai = box_area(bx - Wi, bx + Wi, cy - Wi, cy + Wi);
+        auto ring_mean = [&](int W) {
+          return (box(bx - W, bx + W, cy - W, cy + W) - ei) / std::max(1.0, box_area(bx - W, bx + W, cy - W, cy + W) - ai);
+        };
+        thr[(size_t)r * tw + (bx - tbx0)] = std::max(kHighlight * ring_mean(Wb), kHighlight * ring_mean(Wo));
+      }
+    });
     parallel_for(nby, threads, [&](int by, int worker) {
       for (int g = 0; g < P.ngrids; ++g)
-        for (int gy = by * B; gy < std::min(P.ph, by * B + B); ++gy)
+        for (int gy = by * B; gy < std::min(P.ph, by * B + B); ++gy) {
+          const double* trow = &thr[(size_t)(std::min(std::max(gy, fy0), fy1 - 1) / B - tby0) * tw];
           for (int gx = 0; gx < P.pw; ++gx) {
             size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
-            if (P.nrm[p] == 0.f || level_of(P.geo[4 * p]) != v) continue;
+            if (plev[p] != v) continue;
             double e = particle_energy(&weight_col[4 * p]);
             if (!(e > 0.0)) continue;
-            // a padding particle is judged where the edge pixel it repeats lies
-            const int bx = std::min(std::max(gx, fx0), fx1 - 1) / B, cy = std::min(std::max(gy, fy0), fy1 - 1) / B;
-            const double ei = box(bx - Wi, bx + Wi, cy - Wi, cy + Wi), ai = box_area(bx - Wi, bx + Wi, cy - Wi, cy + Wi);
-            auto ring_mean = [&](int W) {
-              return (box(bx - W, bx + W, cy - W, cy + W) - ei) / std::max(1.0, box_area(bx - W, bx + W, cy - W, cy + W) - ai);
-            };
-            if (e > kHighlight * ring_mean(Wb) && e > kHighlight * ring_mean(Wo)) {
+            if (e > trow[std::min(std::max(gx, fx0), fx1 - 1) / B - tbx0]) {
               keep[p] = 1;
               hi_rows[worker][P.lay[p]] = 1;
             }
           }
+        }
     });
     for (auto& h : hi_rows)
       for (int l = 0; l < P.nlayers; ++l) has_hi[l] |= h[l];
@@ -1013,7 +1045,7 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st, cons
           for (int y = std::max(by * B, -P.pad); y < std::min(by * B + B, P.h + P.pad); ++y)
             for (int gx = 0; gx < P.pw; ++gx) {
               size_t p = (size_t)g * np + (size_t)(y + P.pad) * P.pw + gx;
-              if (P.nrm[p] == 0.f || keep[p] || level_of(P.geo[4 * p]) != v) continue;
+              if (plev[p] != v || keep[p]) continue;
               const float* c = &P.col[4 * p];
               const float* wc = &weight_col[4 * p];
               if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f && wc[0] == 0.f && wc[1] == 0.f &&
@@ -1095,7 +1127,7 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st, cons
   parallel_for(nrows_all, threads, [&](int row, int worker) {
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p) {
       int l = P.lay[p];
-      bool coarse_p = P.nrm[p] != 0.f && level_of(P.geo[4 * p]) != 0;
+      bool coarse_p = plev[p] != 0 && plev[p] != kNoLevel;
       if (coarse_p && !keep[p]) {
         P.nrm[p] = 0.f;
         P.lay[p] = 0;
