@@ -446,26 +446,26 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     // per row of cells (each cell's sum in the same order as a serial pass)
     std::vector<unsigned char> any_w(threads, 0);
     parallel_for(by1[l] / cs - by0[l] / cs + 1, threads, [&](int cr, int worker) {
-     const int cyr = by0[l] / cs + cr;
-     for (int y = std::max(by0[l], cyr * cs); y <= std::min(by1[l], cyr * cs + cs - 1); ++y)
-      for (int x = bx0[l]; x <= bx1[l]; ++x) {
-        size_t i = (size_t)y * w + x;
-        if (own[i] != l) continue;
-        float* b = &base[((size_t)(y / cs) * cw + x / cs) * 6];
-        // highlights are objects, not the surface that continues: cap what a
-        // pixel lends to the fill (kFillCap times its alpha)
-        // (the guide decides the cap; it scales this colour set linearly)
-        float cap = kFillCap * std::max(guide[4 * i + 3], 0.f);
-        for (int k = 0; k < 3; ++k) {
-          float gk = guide[4 * i + k];
-          float wk = gk > cap && gk > 0.f ? cap / gk : 1.f;
-          b[k] += wk * rgba[4 * i + k];
+      const int cyr = by0[l] / cs + cr;
+      for (int y = std::max(by0[l], cyr * cs); y <= std::min(by1[l], cyr * cs + cs - 1); ++y)
+        for (int x = bx0[l]; x <= bx1[l]; ++x) {
+          size_t i = (size_t)y * w + x;
+          if (own[i] != l) continue;
+          float* b = &base[((size_t)cyr * cw + x / cs) * 6];
+          // highlights are objects, not the surface that continues: cap what a
+          // pixel lends to the fill (kFillCap times its alpha)
+          // (the guide decides the cap; it scales this colour set linearly)
+          float cap = kFillCap * std::max(guide[4 * i + 3], 0.f);
+          for (int k = 0; k < 3; ++k) {
+            float gk = guide[4 * i + k];
+            float wk = gk > cap && gk > 0.f ? cap / gk : 1.f;
+            b[k] += wk * rgba[4 * i + k];
+          }
+          b[3] += rgba[4 * i + 3];
+          b[4] += R[i];
+          b[5] += 1.f;
+          any_w[worker] = 1;
         }
-        b[3] += rgba[4 * i + 3];
-        b[4] += R[i];
-        b[5] += 1.f;
-        any_w[worker] = 1;
-      }
     });
     for (unsigned char a : any_w) any |= a != 0;
     if (!any || !need) continue;
@@ -480,7 +480,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       parallel_for(ph2, (size_t)pw2 * ph2 >= 4096 ? threads : 1, [&](int uy, int) {
         for (int y = 2 * uy; y < std::min(dh, 2 * uy + 2); ++y)
           for (int x = 0; x < dw; ++x)
-            for (int k = 0; k < 6; ++k) up[((size_t)(y / 2) * pw2 + x / 2) * 6 + k] += dn[((size_t)y * dw + x) * 6 + k];
+            for (int k = 0; k < 6; ++k) up[((size_t)uy * pw2 + x / 2) * 6 + k] += dn[((size_t)y * dw + x) * 6 + k];
       });
       lev.push_back(std::move(up));
       lw.push_back(pw2);
@@ -517,14 +517,14 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
           if (n <= 0) continue;
           double area = 9.0 * cs * cs * (double)(1 << k) * (1 << k);
           if (n < 0.1 * area) continue;
-          double a[6] = {0, 0, 0, 0, 0, 0};
+          double a[5] = {0, 0, 0, 0, 0};  // rgba and R sums; n is the count
           for (int qy = qy0; qy <= qy1; ++qy)
             for (int qx = qx0; qx <= qx1; ++qx) {
               const float* c = &lev[k][((size_t)qy * lw[k] + qx) * 6];
-              for (int j = 0; j < 6; ++j) a[j] += c[j];
+              for (int j = 0; j < 5; ++j) a[j] += c[j];
             }
           size_t ci = (size_t)cy0 * cw + cx0;
-          for (int j = 0; j < 5; ++j) cell[ci * 5 + j] = (float)(a[j] / a[5]);
+          for (int j = 0; j < 5; ++j) cell[ci * 5 + j] = (float)(a[j] / n);
           cell_lev[ci] = (int)k;
           break;
         }
