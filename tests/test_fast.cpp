@@ -106,6 +106,38 @@ TEST(LevelsOfDetail, SmallLightsAndBorderLightsKeepFullResolution) {
   }
 }
 
+// A uniform frame at one depth stays uniform at every level, up to its
+// border: the padding repeats the edge pixels as far as the coarse levels'
+// read-back reaches, not only as far as a full-resolution sprite does.  The
+// frame sizes end inside a block (overhang on the far side) or on one.  Every
+// pixel within 1e-4 of its input (measured 4.5e-6 at most; with the padding
+// at the sprite's footprint only, the border was up to 1.1% dark at R = 40
+// and 2.3% at R = 130).
+TEST(LevelsOfDetail, UniformFrameStaysUniformAtItsBorder) {
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 300;
+  Lens l = preset("ideal");
+  const float c[4] = {0.2f, 0.7f, 0.3f, 1.f};
+  for (int sz : {0, 1})
+    for (float R : {9.f, 17.f, 40.f, 64.f, 130.f, -50.f}) {
+      const int w = sz ? 256 : 177, h = sz ? 128 : 161;
+      bt::Frame f(w, h, (float)bt::depth_for_radius(cam, R, w), c[0], c[1], c[2], c[3]);
+      RenderStats st;
+      auto img = render_opt(f, cam, l, 4.f, false, false, &st);
+      ASSERT_GT(st.lod_particles, 0) << "R " << R << ": the frame should be drawn at a coarse level";
+      double worst = 0;
+      int wx = -1, wy = -1;
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x)
+          for (int k = 0; k < 4; ++k) {
+            double e = std::fabs(img[4 * ((size_t)y * w + x) + k] - c[k]);
+            if (e > worst) { worst = e; wx = x; wy = y; }
+          }
+      std::printf("%dx%d R %6.1f: largest error %.2e at (%d, %d)\n", w, h, R, worst, wx, wy);
+      EXPECT_LT(worst, 1e-4) << w << "x" << h << " R " << R << " at (" << wx << ", " << wy << ")";
+    }
+}
+
 // A bright patch (24 x 24 px: too large to be a highlight, it reaches into
 // the ring of blocks next to its centre) drawn at a coarse level keeps its
 // energy (1e-3) and centroid (0.05 px), and differs from the full-resolution

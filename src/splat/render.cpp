@@ -656,8 +656,44 @@ void add_soft_shares(Particles& P, const float* guide, const LayerPlan& plan, in
   });
 }
 
-Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int max_layers, int threads,
-                  bool fill_hidden, bool snap_edges, bool soft_layers, RenderStats& st) {
+// Levels of detail (docs/renderer.md): a sprite of radius |R| >= 2 detail px
+// is drawn at level v = floor(log2(|R| / detail)) (1/2^v resolution), where
+// it is still at least `detail` px across its radius, down to the coarsest
+// level whose frame is still 4 px across.  One rule for the padding (prepare)
+// and the levels (build_levels).
+constexpr int kMaxLevel = BK_LM_MAXPART;
+
+struct LevelRule {
+  int vmax = 0;
+  float lim[kMaxLevel + 2];
+  LevelRule(float detail, int w, int h) {
+    if (detail > 0.f)
+      while (vmax < kMaxLevel && ((w >> (vmax + 1)) >= 4 || (h >> (vmax + 1)) >= 4)) ++vmax;
+    // level v from |R| >= 2^v detail (v >= 1), by comparison: this runs per particle
+    for (int v = 0; v <= kMaxLevel + 1; ++v) lim[v] = v >= 1 && v <= vmax ? std::ldexp(detail, v) : INFINITY;
+  }
+  int of(float R) const {
+    float a = std::fabs(R);
+    int v = 0;
+    while (a >= lim[v + 1]) ++v;
+    return v;
+  }
+  // How far outside the frame an edge pixel of radius R is repeated, so that
+  // the frame sees the scene continue.  At full resolution: its footprint.
+  // At level v (blocks of B = 2^v px, aligned to the frame's origin) the
+  // read-back also interpolates coarse pixels outside the frame: [-B, 0]
+  // before it, and up to 1.5 B past its far edge (where the frame ends
+  // inside a block); what reaches them must be there too, 2 B more.
+  // Without the margin a uniform frame came out up to 2.3% dark along its
+  // border at R = 130 (tests/test_fast.cpp, UniformFrameStaysUniformAtItsBorder).
+  int reach(float R) const {
+    int v = of(R);
+    return bk_footprint(R) + (v > 0 ? 2 << v : 0);
+  }
+};
+
+Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, const LevelRule& lr, int max_layers,
+                  int threads, bool fill_hidden, bool snap_edges, bool soft_layers, RenderStats& st) {
   Particles P;
   P.w = in.width;
   P.h = in.height;
@@ -784,12 +820,12 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, int
   if (!deep_front.empty()) rgba = deep_front.data();
   // pad by the largest footprint among the edge pixels, which are repeated outward
   int pad = 0;
-  for (int x = 0; x < P.w; ++x) pad = std::max({pad, bk_footprint(R[x]), bk_footprint(R[(size_t)(P.h - 1) * P.w + x])});
-  for (int y = 0; y < P.h; ++y) pad = std::max({pad, bk_footprint(R[(size_t)y * P.w]), bk_footprint(R[(size_t)y * P.w + P.w - 1])});
+  for (int x = 0; x < P.w; ++x) pad = std::max({pad, lr.reach(R[x]), lr.reach(R[(size_t)(P.h - 1) * P.w + x])});
+  for (int y = 0; y < P.h; ++y) pad = std::max({pad, lr.reach(R[(size_t)y * P.w]), lr.reach(R[(size_t)y * P.w + P.w - 1])});
   if (deep)  // and among the surfaces behind them
     for (size_t i = 0; i < n; ++i) {
       int x = (int)(i % P.w), y = (int)(i / P.w);
-      if (es.on[i] && (x == 0 || y == 0 || x == P.w - 1 || y == P.h - 1)) pad = std::max(pad, bk_footprint(es.secR[i]));
+      if (es.on[i] && (x == 0 || y == 0 || x == P.w - 1 || y == P.h - 1)) pad = std::max(pad, lr.reach(es.secR[i]));
     }
   P.pad = pad;
   P.pw = P.w + 2 * pad;
@@ -838,9 +874,7 @@ void grid_reach(Particles& P, int threads) {
 
 int floordiv(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 
-// Levels of detail (docs/renderer.md): a sprite of radius |R| >= 2 detail px
-// is drawn at level v = floor(log2(|R| / detail)) (1/2^v resolution), where
-// it is still at least `detail` px across its radius; a layer's particles so
+// Levels of detail (LevelRule above): a layer's particles so
 // fall into a full-resolution part and coarse parts, one per level, whose
 // sums make the layer.  A part's particles merge per 2^v x 2^v block (all
 // grids) into one particle at the block's energy centroid with the
@@ -854,27 +888,15 @@ int floordiv(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 // on the full-resolution grid, in its layer's full-resolution slot.  Lights
 // up to about 2^(v + 1) px wide so keep sharp bokeh discs; a large bright
 // area merges.
-constexpr int kMaxLevel = BK_LM_MAXPART;
 constexpr double kHighlight = 16.0;
 
 double particle_energy(const float* c) { return std::max(0.0, (double)c[0] + c[1] + c[2]); }
 
-void build_levels(Particles& P, float detail, int threads, RenderStats& st, const float* weight_col) {
+void build_levels(Particles& P, const LevelRule& lr, float detail, int threads, RenderStats& st,
+                  const float* weight_col) {
   const size_t np = (size_t)P.pw * P.ph, nall = np * P.ngrids;
   const int nrows_all = P.ph * P.ngrids;
-  // the finest level whose frame is still 4 px across
-  int vmax = 0;
-  if (detail > 0.f)
-    while (vmax < kMaxLevel && ((P.w >> (vmax + 1)) >= 4 || (P.h >> (vmax + 1)) >= 4)) ++vmax;
-  // level v from |R| >= 2^v detail (v >= 1), by comparison: this runs per particle
-  float lim[kMaxLevel + 2];
-  for (int v = 0; v <= kMaxLevel + 1; ++v) lim[v] = v >= 1 && v <= vmax ? std::ldexp(detail, v) : INFINITY;
-  auto level_of = [&](float R) {
-    float a = std::fabs(R);
-    int v = 0;
-    while (a >= lim[v + 1]) ++v;
-    return v;
-  };
+  const int vmax = lr.vmax;
   // highlights of the coarse layers (they keep full resolution)
   std::vector<unsigned char> keep(nall, 0);
   // which levels each layer uses (has[l * (kMaxLevel + 1) + v]), highlights apart
@@ -886,7 +908,7 @@ void build_levels(Particles& P, float detail, int threads, RenderStats& st, cons
   parallel_for(nrows_all, threads, [&](int row, int worker) {
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
       if (P.nrm[p] != 0.f) {
-        int v = level_of(P.geo[4 * p]);
+        int v = lr.of(P.geo[4 * p]);
         plev[p] = (unsigned char)v;
         has_w[worker][(size_t)P.lay[p] * NL + v] = 1;
       }
@@ -1364,10 +1386,11 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   if (in.width <= 0 || in.height <= 0) throw Error("render: empty frame");
   cam.validate();
   lens.validate("lens");
-  Particles P = prepare(in, cam, lens, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
+  const float detail = opt.exact ? 0.f : opt.detail;
+  const LevelRule lr(detail, in.width, in.height);
+  Particles P = prepare(in, cam, lens, lr, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
                         opt.snap_edges, opt.soft_layers, st);
   P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
-  const float detail = opt.exact ? 0.f : opt.detail;
   // a colour layer guided by the beauty (in.guide) merges and keeps
   // highlights as the beauty does, so the layers still add up to it: the
   // weights are the beauty's particles, prepared alongside (the same
@@ -1378,14 +1401,14 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
     gi.rgba = in.guide;
     gi.guide = nullptr;
     RenderStats gst;
-    Particles G = prepare(gi, cam, lens, opt.max_layers, thread_count(opt.threads), opt.fill_hidden, opt.snap_edges,
+    Particles G = prepare(gi, cam, lens, lr, opt.max_layers, thread_count(opt.threads), opt.fill_hidden, opt.snap_edges,
                           opt.soft_layers, gst);
     if (G.col.size() != P.col.size())
       throw Error("render: the guide's particles do not match the colour layer's (" + std::to_string(G.col.size()) +
                   " and " + std::to_string(P.col.size()) + " floats)");
     guide_col = std::move(G.col);
   }
-  build_levels(P, detail, thread_count(opt.threads), st, guide_col.empty() ? P.col.data() : guide_col.data());
+  build_levels(P, lr, detail, thread_count(opt.threads), st, guide_col.empty() ? P.col.data() : guide_col.data());
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
   std::vector<float> out;
