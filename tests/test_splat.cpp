@@ -329,6 +329,94 @@ TEST(DepthEdges, GhostDepthsAreSnappedToASurface) {
   EXPECT_EQ(on.snapped, h);  // every edge pixel moved, nothing else
 }
 
+// A steep smooth surface is no depth edge: a checker floor whose radius
+// grows by 1.25 px per row (its 3x3 windows spread by 2.5 px, more than the
+// 1.5 px that makes an edge; the checker's colour steps look like mixes)
+// keeps every pixel where it is, and renders as without the edge analysis.
+// Before the slope was taken into account, 4734 of its 6144 pixels were split
+// or moved (the image up to 0.062 off), as a third of the traced receding
+// floor's were (scene 02 at 64 px: tone-mapped RMSE 0.099 against 0.077
+// without the analysis).  A ghost column between a near block and the same
+// floor is still snapped, and nothing else (2740 pixels before).
+TEST(DepthEdges, SteepSmoothSurfaceIsNoEdge) {
+  const int w = 96, h = 64;
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 200;
+  auto floor_at = [&](bt::Frame& f, int x, int y) {
+    bool ch = ((x / 5) + (y / 3)) % 2;
+    f.set(x, y, ch ? 0.9f : 0.1f, ch ? 0.6f : 0.2f, ch ? 0.2f : 0.7f,
+          (float)bt::depth_for_radius(cam, 2.0 + 1.25 * y, w));
+  };
+  bt::Frame f(w, h, 1.f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) floor_at(f, x, y);
+  RenderOptions o;
+  o.path = RenderOptions::Path::Cpu;
+  o.detail = 0.f;
+  RenderStats on, off;
+  auto a = render_frame(f.input(), cam, Lens(), o, &on);
+  o.snap_edges = false;
+  auto b = render_frame(f.input(), cam, Lens(), o, &off);
+  EXPECT_EQ(on.snapped, 0);
+  double d = 0;
+  for (size_t i = 0; i < a.size(); ++i) d = std::max(d, (double)std::fabs(a[i] - b[i]));
+  EXPECT_EQ(d, 0.0);
+  // a near block on the left, a ghost column (depth between, colour mostly the block's) at x = 40
+  const float zf = (float)bt::depth_for_radius(cam, -12.0, w);
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < 40; ++x) f.set(x, y, 0.9f, 0.5f, 0.1f, zf);
+    bool ch = ((41 / 5) + (y / 3)) % 2;
+    const float R41 = 2.f + 1.25f * y;
+    f.set(40, y, 0.75f * 0.9f + 0.25f * (ch ? 0.9f : 0.1f), 0.75f * 0.5f + 0.25f * (ch ? 0.6f : 0.2f),
+          0.75f * 0.1f + 0.25f * (ch ? 0.2f : 0.7f), (float)bt::depth_for_radius(cam, 0.5 * (-12.0 + R41), w));
+  }
+  o.snap_edges = true;
+  render_frame(f.input(), cam, Lens(), o, &on);
+  std::printf("ghost column on a steep floor: %ld pixels snapped (of %d in the column)\n", on.snapped, h);
+  EXPECT_GE(on.snapped, h - 4);  // the column, perhaps bar its ends
+  EXPECT_LE(on.snapped, h + 4);  // and next to nothing else
+}
+
+// A lens symmetric about the vertical axis (round with cat's eye about the
+// frame's centre; a hexagon with a vertex up) renders a mirrored frame as the mirrored render, at full resolution and
+// at the default levels of detail (the frame's width a multiple of the
+// blocks): a checker with depth varying steeply in both directions (radii
+// -60 to +48 px, up to 1.1 px per pixel), within 1e-4 (measured 1e-5).
+// The edge analysis once broke it by 0.5 (its 3x3 test split that smooth
+// surface, choosing among tied neighbours in scan order).
+TEST(Symmetry, MirroredFrameGivesMirroredRender) {
+  const int w = 192, h = 96;
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 100;
+  bt::Frame f(w, h, 1.f), m(w, h, 1.f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      double u = x / (w - 1.0), v = y / (h - 1.0);
+      double R = (1 - u) * (1 - v) * -60.0 + u * (1 - v) * 24.0 + (1 - u) * v * 48.0 + u * v * -10.0;
+      bool ch = ((x / 13) + (y / 11)) % 2;
+      float r = ch ? 0.9f : 0.1f, g = ch ? 0.6f : 0.2f, b = ch ? 0.2f : 0.5f;
+      float z = (float)bt::depth_for_radius(cam, R, w);
+      f.set(x, y, r, g, b, z);
+      m.set(w - 1 - x, y, r, g, b, z);
+    }
+  for (const char* name : {"cats-eye", "hexagon"})
+    for (float detail : {0.f, 4.f}) {
+      RenderOptions o;
+      o.path = RenderOptions::Path::Cpu;
+      o.detail = detail;
+      Lens l = preset(name);
+      auto a = render_frame(f.input(), cam, l, o);
+      auto b = render_frame(m.input(), cam, l, o);
+      double d = 0;
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x)
+          for (int k = 0; k < 4; ++k)
+            d = std::max(d, (double)std::fabs(a[4 * ((size_t)y * w + x) + k] - b[4 * ((size_t)y * w + w - 1 - x) + k]));
+      std::printf("%s, detail %.0f: mirrored render off the mirror image by %.2e\n", name, detail, d);
+      EXPECT_LT(d, 1e-4) << name << " detail " << detail;
+    }
+}
+
 TEST(DepthEdges, RimPixelsOfASharpLightJoinTheLight) {
   const int w = 64, h = 64;
   Camera cam = bt::artist_camera();

@@ -215,8 +215,9 @@ struct EdgeSplit {
 // splat: an averaged depth puts an edge pixel between the two surfaces (a
 // "ghost" at a depth where nothing is), and a one-sample depth gives the rim
 // pixels of a bright in-focus highlight the background's depth (they bloom
-// into a halo and the highlight loses energy).  At a depth edge (the 3x3
-// neighbourhood's signed radii spread by more than kEdgeGap px) the pixel's
+// into a halo and the highlight loses energy).  At a depth edge (edge_jump:
+// across the pixel the signed radius jumps by more than kEdgeGap px beyond
+// what the surface's own slope next to the pixel explains) the pixel's
 // colour is taken as a mix alpha cn + (1 - alpha) cf of the nearer and the
 // farther surface's purest neighbours (each side's least like the other).  A ghost (a depth between the two) and
 // a far-surface pixel whose energy is mostly the near surface's (a highlight's
@@ -242,15 +243,52 @@ void radius_range(const std::vector<float>& R, const std::vector<unsigned char>&
     }
 }
 
-// Whether any pixel sits at a depth edge (its 3x3 neighbourhood's radii
-// spread by more than kEdgeGap): a frame without one needs no edge analysis.
+// How far the signed radius jumps across valid pixel (x, y) beyond the
+// surface's own slope: over the four lines through it (row, column,
+// diagonals), the largest |R(c + d) - R(c - d)| - 2 min(|R(c + 2d) -
+// R(c + d)|, |R(c - d) - R(c - 2d)|).  A smooth surface, however steep,
+// gives about 0 (the jump across the pixel is twice the slope beside it); a
+// step between two surfaces gives its height, whether the pixel is a ghost
+// between them or on either side, and so does a feature one pixel wide (the
+// smaller slope is the flat side's).  An outer pixel missing (the frame's
+// edge, an invalid pixel) takes the other side's slope; both missing: the
+// line says nothing (next to the frame's corners).  Without the
+// slope term (the 3x3 spread alone), a receding floor whose radius changes
+// by more than 0.75 px per pixel was a "depth edge" everywhere and a third
+// of its pixels were split (docs/renderer.md, "Antialiased depth").
+float edge_jump(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h, int x, int y) {
+  auto at = [&](int dx, int dy, float* r) {
+    int qx = x + dx, qy = y + dy;
+    if (qx < 0 || qy < 0 || qx >= w || qy >= h) return false;
+    size_t q = (size_t)qy * w + qx;
+    if (!valid[q]) return false;
+    *r = R[q];
+    return true;
+  };
+  static const int dirs[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
+  float best = 0.f;
+  for (const auto& d : dirs) {
+    float a, b, a2, b2;
+    if (!at(d[0], d[1], &a) || !at(-d[0], -d[1], &b)) continue;
+    bool ha = at(2 * d[0], 2 * d[1], &a2), hb = at(-2 * d[0], -2 * d[1], &b2);
+    if (!ha && !hb) continue;
+    float oa = ha ? std::fabs(a2 - a) : 0.f, ob = hb ? std::fabs(b - b2) : 0.f;
+    float slope = 2.f * (ha && hb ? std::min(oa, ob) : oa + ob);
+    best = std::max(best, std::fabs(a - b) - slope);
+  }
+  return best;
+}
+
+// Whether any pixel sits at a depth edge (edge_jump above kEdgeGap): a frame
+// without one needs no edge analysis.
 bool any_depth_edge(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
                     int threads) {
   std::vector<unsigned char> row(h, 0);
   if (std::find(valid.begin(), valid.end(), 0) == valid.end()) {
     // every pixel valid: two pixels of a 3x3 window are at most two king's
     // moves apart, so no neighbour pair differing by more than kEdgeGap / 2
-    // means no window spreading by more than kEdgeGap (a cheap, safe test)
+    // means no window spreading by more than kEdgeGap, and the jump across a
+    // pixel is at most its window's spread (a cheap, safe test)
     const float g = 0.5f * kEdgeGap;
     parallel_for(h, threads, [&](int y, int) {
       const float* r0 = &R[(size_t)y * w];
@@ -269,9 +307,7 @@ bool any_depth_edge(const std::vector<float>& R, const std::vector<unsigned char
   parallel_for(h, threads, [&](int y, int) {
     for (int x = 0; x < w && !row[y]; ++x) {
       if (!valid[(size_t)y * w + x]) continue;
-      float lo, hi;
-      radius_range(R, valid, w, h, x, y, &lo, &hi);
-      if (hi - lo > kEdgeGap) row[y] = 1;
+      if (edge_jump(R, valid, w, h, x, y) > kEdgeGap) row[y] = 1;
     }
   });
   return std::find(row.begin(), row.end(), 1) != row.end();
@@ -289,10 +325,10 @@ long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vecto
     for (int x = 0; x < w; ++x) {
       size_t i = (size_t)y * w + x;
       if (!valid[i]) continue;
+      if (edge_jump(R, valid, w, h, x, y) <= kEdgeGap) continue;
       float lo, hi;
       radius_range(R, valid, w, h, x, y, &lo, &hi);
       float gap = hi - lo;
-      if (gap <= kEdgeGap) continue;
       // the two surfaces: neighbours within a quarter of the gap of either end
       const float* c = rgba + 4 * i;
       int nn = 0, nf = 0;
