@@ -854,7 +854,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
       --st.behind;
     }
   if (!deep_front.empty()) rgba = deep_front.data();
-  // pad by the largest footprint among the edge pixels, which are repeated outward
+  // pad by the largest reach among the edge pixels, which are repeated outward
   int pad = 0;
   for (int x = 0; x < P.w; ++x) pad = std::max({pad, lr.reach(R[x]), lr.reach(R[(size_t)(P.h - 1) * P.w + x])});
   for (int y = 0; y < P.h; ++y) pad = std::max({pad, lr.reach(R[(size_t)y * P.w]), lr.reach(R[(size_t)y * P.w + P.w - 1])});
