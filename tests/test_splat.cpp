@@ -342,14 +342,20 @@ TEST(DepthEdges, SteepSmoothSurfaceIsNoEdge) {
   const int w = 96, h = 64;
   Camera cam = bt::artist_camera();
   cam.max_radius = 200;
-  auto floor_at = [&](bt::Frame& f, int x, int y) {
+  auto floor_rgb = [](int x, int y, float* c) {
     bool ch = ((x / 5) + (y / 3)) % 2;
-    f.set(x, y, ch ? 0.9f : 0.1f, ch ? 0.6f : 0.2f, ch ? 0.2f : 0.7f,
-          (float)bt::depth_for_radius(cam, 2.0 + 1.25 * y, w));
+    c[0] = ch ? 0.9f : 0.1f;
+    c[1] = ch ? 0.6f : 0.2f;
+    c[2] = ch ? 0.2f : 0.7f;
   };
+  auto floor_R = [](int y) { return 2.0 + 1.25 * y; };
   bt::Frame f(w, h, 1.f);
   for (int y = 0; y < h; ++y)
-    for (int x = 0; x < w; ++x) floor_at(f, x, y);
+    for (int x = 0; x < w; ++x) {
+      float c[3];
+      floor_rgb(x, y, c);
+      f.set(x, y, c[0], c[1], c[2], (float)bt::depth_for_radius(cam, floor_R(y), w));
+    }
   RenderOptions o;
   o.path = RenderOptions::Path::Cpu;
   o.detail = 0.f;
@@ -362,13 +368,14 @@ TEST(DepthEdges, SteepSmoothSurfaceIsNoEdge) {
   for (size_t i = 0; i < a.size(); ++i) d = std::max(d, (double)std::fabs(a[i] - b[i]));
   EXPECT_EQ(d, 0.0);
   // a near block on the left, a ghost column (depth between, colour mostly the block's) at x = 40
+  const float block[3] = {0.9f, 0.5f, 0.1f};
   const float zf = (float)bt::depth_for_radius(cam, -12.0, w);
   for (int y = 0; y < h; ++y) {
-    for (int x = 0; x < 40; ++x) f.set(x, y, 0.9f, 0.5f, 0.1f, zf);
-    bool ch = ((41 / 5) + (y / 3)) % 2;
-    const float R41 = 2.f + 1.25f * y;
-    f.set(40, y, 0.75f * 0.9f + 0.25f * (ch ? 0.9f : 0.1f), 0.75f * 0.5f + 0.25f * (ch ? 0.6f : 0.2f),
-          0.75f * 0.1f + 0.25f * (ch ? 0.2f : 0.7f), (float)bt::depth_for_radius(cam, 0.5 * (-12.0 + R41), w));
+    for (int x = 0; x < 40; ++x) f.set(x, y, block[0], block[1], block[2], zf);
+    float fl[3];
+    floor_rgb(41, y, fl);  // the floor beside it
+    f.set(40, y, 0.75f * block[0] + 0.25f * fl[0], 0.75f * block[1] + 0.25f * fl[1], 0.75f * block[2] + 0.25f * fl[2],
+          (float)bt::depth_for_radius(cam, 0.5 * (-12.0 + floor_R(y)), w));
   }
   o.snap_edges = true;
   render_frame(f.input(), cam, Lens(), o, &on);

@@ -390,8 +390,7 @@ long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vecto
       if (alpha < 0.02 || alpha > 0.98) {
         // one surface only: move the pixel if it sits elsewhere
         bool near = alpha > 0.5;
-        bool on_near = R[i] <= lo + 0.25f * gap, on_far = R[i] >= hi - 0.25f * gap;
-        if ((near && on_near) || (!near && on_far)) continue;
+        if ((near && on_near0) || (!near && on_far0)) continue;
         out[i] = near ? Rn : Rf;
         ++moved[y];
         continue;
@@ -700,9 +699,10 @@ void add_soft_shares(Particles& P, const float* guide, const LayerPlan& plan, in
 constexpr int kMaxLevel = BK_LM_MAXPART;
 
 struct LevelRule {
+  float detail;
   int vmax = 0;
   float lim[kMaxLevel + 2];
-  LevelRule(float detail, int w, int h) {
+  LevelRule(float detail_px, int w, int h) : detail(detail_px) {
     if (detail > 0.f)
       while (vmax < kMaxLevel && ((w >> (vmax + 1)) >= 4 || (h >> (vmax + 1)) >= 4)) ++vmax;
     // level v from |R| >= 2^v detail (v >= 1), by comparison: this runs per particle
@@ -928,8 +928,7 @@ constexpr double kHighlight = 16.0;
 
 double particle_energy(const float* c) { return std::max(0.0, (double)c[0] + c[1] + c[2]); }
 
-void build_levels(Particles& P, const LevelRule& lr, float detail, int threads, RenderStats& st,
-                  const float* weight_col) {
+void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& st, const float* weight_col) {
   const size_t np = (size_t)P.pw * P.ph, nall = np * P.ngrids;
   const int nrows_all = P.ph * P.ngrids;
   const int vmax = lr.vmax;
@@ -987,7 +986,7 @@ void build_levels(Particles& P, const LevelRule& lr, float detail, int threads, 
     // (A light much wider than the 2^v px the level softens a disc's rim by
     // has a soft rim of its own: it reaches into the near surroundings and
     // merges.)
-    const int Wi = 2, Wo = Wi + 2, Wb = std::max(Wo, (int)std::ceil(detail));
+    const int Wi = 2, Wo = Wi + 2, Wb = std::max(Wo, (int)std::ceil(lr.detail));
     std::vector<std::vector<unsigned char>> hi_rows(threads, std::vector<unsigned char>(P.nlayers, 0));
     // energy and pixel positions (inside the frame) of the blocks [xa, xb] x [ya, yb]
     auto box = [&](int xa, int xb, int ya, int yb) {
@@ -1444,7 +1443,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
                   " and " + std::to_string(P.col.size()) + " floats)");
     guide_col = std::move(G.col);
   }
-  build_levels(P, lr, detail, thread_count(opt.threads), st, guide_col.empty() ? P.col.data() : guide_col.data());
+  build_levels(P, lr, thread_count(opt.threads), st, guide_col.empty() ? P.col.data() : guide_col.data());
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
   std::vector<float> out;
