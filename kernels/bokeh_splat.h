@@ -120,20 +120,18 @@ BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, bk_float
   bk_st4(bk_ld4(d2 + 4) + c * w3, d2 + 4);
 }
 
-/* Integral over [ya, yb] of x(y) along a monotone chain (vertices top to
- * bottom, y non-decreasing, n of them, cs the slopes dx/dy), for
- * cy[0] <= ya <= yb <= cy[n - 1]; *i (the segment holding ya) only moves
- * down, so a sprite's rows walk each chain once. */
-BK_FN float bk_chain_int(const float* cx, const float* cy, const float* cs, int n, int* i, float ya, float yb) {
-  while (*i < n - 2 && cy[*i + 1] <= ya) ++*i;
-  float acc = 0.0f, y = ya;
-  for (int j = *i;; ++j) {
-    float ye = (j < n - 2 && cy[j + 1] < yb) ? cy[j + 1] : yb;
-    acc += (ye - y) * (cx[j] + (0.5f * (y + ye) - cy[j]) * cs[j]);
-    if (ye >= yb) break;
-    y = ye;
-  }
-  return acc;
+/* Antiderivative G(y) = int_{cy[0]}^{y} x(t) dt along a monotone chain
+ * (vertices top to bottom, y non-decreasing, n of them, cs the slopes dx/dy,
+ * cg[j] = G(cy[j])), for cy[0] <= y <= cy[n - 1]; *i (the segment holding
+ * y) only moves down, so a ring's bands walk each chain once, and a band's
+ * integral is the difference of G at its ends: consecutive bands share an
+ * end, so each band evaluates G once per chain and the rows telescope (a
+ * ring's rows hold exactly its area whatever the rounding inside). */
+BK_FN float bk_chain_G(const float* cx, const float* cy, const float* cs, const float* cg, int n, int* i,
+                       float y) {
+  while (*i < n - 2 && cy[*i + 1] <= y) ++*i;
+  float t = y - cy[*i];
+  return cg[*i] + t * (cx[*i] + 0.5f * t * cs[*i]);
 }
 
 /* asin(y / Y) for |y| <= Y (Cephes' asinf polynomial, about 1e-7), with
@@ -165,6 +163,13 @@ BK_FN float bk_asin_ratio(float y, float Y) {
 BK_FN float bk_sqrt_int(float sb, float Y, float y) {
   float r = (Y - y) * (Y + y);
   return 0.5f * sb * (y * bk_sqrt(r > 0.0f ? r : 0.0f) + Y * Y * bk_asin_ratio(y, Y));
+}
+
+/* Image y (down, relative to the sprite's row, centre oy rows below it) of
+ * the top edge of sub-row band sr of sprite row dy; band (dy, nsub - 1) ends
+ * where band (dy + 1, 0) begins, and both sides take this same value. */
+BK_FN float bk_band_top(int dy, int sr, float oy, float hsub) {
+  return (((float)dy - oy) - 0.5f) + (float)sr * hsub;
 }
 
 /* sub-rows per pixel row: small sprites, whose outline spans few rows, are
@@ -205,21 +210,28 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
       float rr = rg[BK_R_RHO + k] * R, amp = rg[BK_R_AMP + k];
       if (amp == 0.0f) continue;
       float a = q11 * rr * rr, Y = bk_sqrt(a / det), sb = bk_sqrt(det);
-      /* consecutive bands share a boundary: the antiderivative there is kept */
-      float ylast = 3.0e38f, Flast = 0.0f;
-      for (int dy = dy0; dy <= dy1; ++dy)
+      /* the rows the ring reaches, one more each side against rounding
+       * (row dy covers image y [dy - oy - 0.5, dy - oy + 0.5), camera y is
+       * its negative) */
+      int ra = (int)bk_floor(oy + 0.5f - Y) - 1, rb = (int)bk_floor(oy + 0.5f + Y) + 1;
+      if (ra < dy0) ra = dy0;
+      if (rb > dy1) rb = dy1;
+      /* the bands' camera-y edges, clipped to the ellipse; consecutive bands
+       * share an edge bit for bit, and the antiderivative there */
+      float y1 = -bk_band_top(ra, 0, oy, hsub);
+      y1 = y1 > Y ? Y : (y1 < -Y ? -Y : y1);
+      float F1 = bk_sqrt_int(sb, Y, y1);
+      for (int dy = ra; dy <= rb; ++dy)
         for (int sr = 0; sr < nsub; ++sr) {
-          /* the sub-row's camera-y band, clipped to the ellipse */
-          float yt = -(((float)dy - oy) - 0.5f + (float)sr * hsub), yb = yt - hsub;
-          float y1 = yt < Y ? yt : Y, y0 = yb > -Y ? yb : -Y;
+          float y0 = -(sr + 1 < nsub ? bk_band_top(dy, sr + 1, oy, hsub) : bk_band_top(dy + 1, 0, oy, hsub));
+          y0 = y0 > Y ? Y : (y0 < -Y ? -Y : y0);
           float h = y1 - y0;
           if (!(h > 0.0f)) continue;
           float mid = -q12 * 0.5f * (y1 + y0); /* mean of -q12 y */
-          float F1 = y1 == ylast ? Flast : bk_sqrt_int(sb, Y, y1);
           float F0 = bk_sqrt_int(sb, Y, y0);
-          ylast = y0;
-          Flast = F0;
           float hw = (F1 - F0) / h; /* mean sqrt */
+          y1 = y0;
+          F1 = F0;
           if (!(hw > 0.0f)) continue;
           bk_span_add(D + (dy - dy0) * rstride, width, cx + (mid - hw) * iq11, cx + (mid + hw) * iq11, c,
                       amp * h);
@@ -267,24 +279,40 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
     bs[i] = h > 0.0f ? (bx[i + 1] - bx[i]) / h : 0.0f;
   }
   as[na - 1] = bs[nb - 1] = 0.0f;
+  float ga[BK_MAX_OUTLINE + 1], gb[BK_MAX_OUTLINE + 1];
+  ga[0] = gb[0] = 0.0f;
+  for (int i = 0; i + 1 < na; ++i) ga[i + 1] = ga[i] + (ay[i + 1] - ay[i]) * (0.5f * (ax[i] + ax[i + 1]));
+  for (int i = 0; i + 1 < nb; ++i) gb[i + 1] = gb[i] + (by[i + 1] - by[i]) * (0.5f * (bx[i] + bx[i + 1]));
   float ytop = py[t], ybot = py[b];
   for (int k = 0; k < K; ++k) {
     float rho = rg[BK_R_RHO + k], amp = rg[BK_R_AMP + k];
     if (amp == 0.0f) continue;
     float inv = 1.0f / rho;
+    /* the rows this ring's outline reaches (row dy covers image y
+     * [dy - oy - 0.5, dy - oy + 0.5)), one more each side against rounding:
+     * bands outside the outline clip to nothing */
+    int ra = (int)bk_floor(ytop * rho + oy + 0.5f) - 1, rb = (int)bk_floor(ybot * rho + oy + 0.5f) + 1;
+    if (ra < dy0) ra = dy0;
+    if (rb > dy1) rb = dy1;
     int ia = 0, ib = 0;
-    for (int dy = dy0; dy <= dy1; ++dy)
+    /* the bands' edges in unit-outline y, clipped to the outline;
+     * consecutive bands share an edge bit for bit, and G there */
+    float y0 = bk_band_top(ra, 0, oy, hsub) * inv;
+    y0 = y0 < ytop ? ytop : (y0 > ybot ? ybot : y0);
+    float Ga = bk_chain_G(ax, ay, as, ga, na, &ia, y0), Gb = bk_chain_G(bx, by, bs, gb, nb, &ib, y0);
+    for (int dy = ra; dy <= rb; ++dy)
       for (int sr = 0; sr < nsub; ++sr) {
-        /* the sub-row's band in unit-outline y (image y down), clipped to the outline */
-        float y0 = (((float)dy - oy) - 0.5f + (float)sr * hsub) * inv, y1 = y0 + hsub * inv;
-        if (y0 < ytop) y0 = ytop;
-        if (y1 > ybot) y1 = ybot;
+        float y1 = (sr + 1 < nsub ? bk_band_top(dy, sr + 1, oy, hsub) : bk_band_top(dy + 1, 0, oy, hsub)) * inv;
+        y1 = y1 < ytop ? ytop : (y1 > ybot ? ybot : y1);
         if (!(y1 > y0)) continue;
-        float ih = 1.0f / (y1 - y0);
-        float xa = bk_chain_int(ax, ay, as, na, &ia, y0, y1) * ih * rho;
-        float xb = bk_chain_int(bx, by, bs, nb, &ib, y0, y1) * ih * rho;
+        float Ga1 = bk_chain_G(ax, ay, as, ga, na, &ia, y1), Gb1 = bk_chain_G(bx, by, bs, gb, nb, &ib, y1);
+        float ih = rho / (y1 - y0);
+        float xa = (Ga1 - Ga) * ih, xb = (Gb1 - Gb) * ih;
         float xl = xa < xb ? xa : xb, xr = xa < xb ? xb : xa;
         bk_span_add(D + (dy - dy0) * rstride, width, cx + xl, cx + xr, c, amp * (y1 - y0) * rho);
+        y0 = y1;
+        Ga = Ga1;
+        Gb = Gb1;
       }
   }
 }
