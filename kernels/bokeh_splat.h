@@ -120,18 +120,25 @@ BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, bk_float
   bk_st4(bk_ld4(d2 + 4) + c * w3, d2 + 4);
 }
 
-/* Antiderivative G(y) = int_{cy[0]}^{y} x(t) dt along a monotone chain
- * (vertices top to bottom, y non-decreasing, n of them, cs the slopes dx/dy,
- * cg[j] = G(cy[j])), for cy[0] <= y <= cy[n - 1]; *i (the segment holding
- * y) only moves down, so a ring's bands walk each chain once, and a band's
- * integral is the difference of G at its ends: consecutive bands share an
- * end, so each band evaluates G once per chain and the rows telescope (a
- * ring's rows hold exactly its area whatever the rounding inside). */
-BK_FN float bk_chain_G(const float* cx, const float* cy, const float* cs, const float* cg, int n, int* i,
-                       float y) {
-  while (*i < n - 2 && cy[*i + 1] <= y) ++*i;
-  float t = y - cy[*i];
-  return cg[*i] + t * (cx[*i] + 0.5f * t * cs[*i]);
+/* Integral over [y0, y1] of x(y) along a monotone chain (vertices top to
+ * bottom, y non-decreasing, n of them, cs the slopes dx/dy, cI[j] the
+ * integral over segment j), for cy[0] <= y0 <= y1 <= cy[n - 1], where *i is
+ * the segment holding y0 on entry and is left at the one holding y1: the
+ * next band starts there, so a ring's bands walk each chain once.  Within
+ * one segment the integral is its mean x times the height; a band across
+ * vertices adds its two end pieces and the whole segments between, so no
+ * term is larger than the band's own (no cancellation of running sums). */
+BK_FN float bk_chain_int(const float* cx, const float* cy, const float* cs, const float* cI, int n, int* i,
+                         float y0, float y1) {
+  int j = *i, k = j;
+  while (k < n - 2 && cy[k + 1] <= y1) ++k;
+  *i = k;
+  if (k == j) return (y1 - y0) * (cx[j] + (0.5f * (y0 + y1) - cy[j]) * cs[j]);
+  float e = cy[j + 1];
+  float acc = (e - y0) * (cx[j] + (0.5f * (y0 + e) - cy[j]) * cs[j]);
+  for (int q = j + 1; q < k; ++q) acc += cI[q];
+  float t = y1 - cy[k];
+  return acc + t * (cx[k] + 0.5f * t * cs[k]);
 }
 
 /* asin(y / Y) for |y| <= Y (Cephes' asinf polynomial, about 1e-7), with
@@ -279,10 +286,10 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
     bs[i] = h > 0.0f ? (bx[i + 1] - bx[i]) / h : 0.0f;
   }
   as[na - 1] = bs[nb - 1] = 0.0f;
-  float ga[BK_MAX_OUTLINE + 1], gb[BK_MAX_OUTLINE + 1];
-  ga[0] = gb[0] = 0.0f;
-  for (int i = 0; i + 1 < na; ++i) ga[i + 1] = ga[i] + (ay[i + 1] - ay[i]) * (0.5f * (ax[i] + ax[i + 1]));
-  for (int i = 0; i + 1 < nb; ++i) gb[i + 1] = gb[i] + (by[i + 1] - by[i]) * (0.5f * (bx[i] + bx[i + 1]));
+  /* each segment's integral, for bands that cross whole segments */
+  float ia_[BK_MAX_OUTLINE + 1], ib_[BK_MAX_OUTLINE + 1];
+  for (int i = 0; i + 1 < na; ++i) ia_[i] = (ay[i + 1] - ay[i]) * (0.5f * (ax[i] + ax[i + 1]));
+  for (int i = 0; i + 1 < nb; ++i) ib_[i] = (by[i + 1] - by[i]) * (0.5f * (bx[i] + bx[i + 1]));
   float ytop = py[t], ybot = py[b];
   for (int k = 0; k < K; ++k) {
     float rho = rg[BK_R_RHO + k], amp = rg[BK_R_AMP + k];
@@ -296,23 +303,22 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
     if (rb > dy1) rb = dy1;
     int ia = 0, ib = 0;
     /* the bands' edges in unit-outline y, clipped to the outline;
-     * consecutive bands share an edge bit for bit, and G there */
+     * consecutive bands share an edge bit for bit */
     float y0 = bk_band_top(ra, 0, oy, hsub) * inv;
     y0 = y0 < ytop ? ytop : (y0 > ybot ? ybot : y0);
-    float Ga = bk_chain_G(ax, ay, as, ga, na, &ia, y0), Gb = bk_chain_G(bx, by, bs, gb, nb, &ib, y0);
+    while (ia < na - 2 && ay[ia + 1] <= y0) ++ia;
+    while (ib < nb - 2 && by[ib + 1] <= y0) ++ib;
     for (int dy = ra; dy <= rb; ++dy)
       for (int sr = 0; sr < nsub; ++sr) {
         float y1 = (sr + 1 < nsub ? bk_band_top(dy, sr + 1, oy, hsub) : bk_band_top(dy + 1, 0, oy, hsub)) * inv;
         y1 = y1 < ytop ? ytop : (y1 > ybot ? ybot : y1);
         if (!(y1 > y0)) continue;
-        float Ga1 = bk_chain_G(ax, ay, as, ga, na, &ia, y1), Gb1 = bk_chain_G(bx, by, bs, gb, nb, &ib, y1);
         float ih = rho / (y1 - y0);
-        float xa = (Ga1 - Ga) * ih, xb = (Gb1 - Gb) * ih;
+        float xa = bk_chain_int(ax, ay, as, ia_, na, &ia, y0, y1) * ih;
+        float xb = bk_chain_int(bx, by, bs, ib_, nb, &ib, y0, y1) * ih;
         float xl = xa < xb ? xa : xb, xr = xa < xb ? xb : xa;
         bk_span_add(D + (dy - dy0) * rstride, width, cx + xl, cx + xr, c, amp * (y1 - y0) * rho);
         y0 = y1;
-        Ga = Ga1;
-        Gb = Gb1;
       }
   }
 }
