@@ -287,9 +287,9 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
   }
   as[na - 1] = bs[nb - 1] = 0.0f;
   /* each segment's integral, for bands that cross whole segments */
-  float ia_[BK_MAX_OUTLINE + 1], ib_[BK_MAX_OUTLINE + 1];
-  for (int i = 0; i + 1 < na; ++i) ia_[i] = (ay[i + 1] - ay[i]) * (0.5f * (ax[i] + ax[i + 1]));
-  for (int i = 0; i + 1 < nb; ++i) ib_[i] = (by[i + 1] - by[i]) * (0.5f * (bx[i] + bx[i + 1]));
+  float sega[BK_MAX_OUTLINE + 1], segb[BK_MAX_OUTLINE + 1];
+  for (int i = 0; i + 1 < na; ++i) sega[i] = (ay[i + 1] - ay[i]) * (0.5f * (ax[i] + ax[i + 1]));
+  for (int i = 0; i + 1 < nb; ++i) segb[i] = (by[i + 1] - by[i]) * (0.5f * (bx[i] + bx[i + 1]));
   float ytop = py[t], ybot = py[b];
   for (int k = 0; k < K; ++k) {
     float rho = rg[BK_R_RHO + k], amp = rg[BK_R_AMP + k];
@@ -314,8 +314,8 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
         y1 = y1 < ytop ? ytop : (y1 > ybot ? ybot : y1);
         if (!(y1 > y0)) continue;
         float ih = rho / (y1 - y0);
-        float xa = bk_chain_int(ax, ay, as, ia_, na, &ia, y0, y1) * ih;
-        float xb = bk_chain_int(bx, by, bs, ib_, nb, &ib, y0, y1) * ih;
+        float xa = bk_chain_int(ax, ay, as, sega, na, &ia, y0, y1) * ih;
+        float xb = bk_chain_int(bx, by, bs, segb, nb, &ib, y0, y1) * ih;
         float xl = xa < xb ? xa : xb, xr = xa < xb ? xb : xa;
         bk_span_add(D + (dy - dy0) * rstride, width, cx + xl, cx + xr, c, amp * (y1 - y0) * rho);
         y0 = y1;
