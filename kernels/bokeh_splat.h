@@ -172,6 +172,49 @@ BK_FN float bk_sqrt_int(float sb, float Y, float y) {
   return 0.5f * sb * (y * bk_sqrt(r > 0.0f ? r : 0.0f) + Y * Y * bk_asin_ratio(y, Y));
 }
 
+/* Integral over [y0, y1] (y0 < y1, both in [-Y, Y]) of sb sqrt(Y^2 - y^2),
+ * given the square roots s0, s1 at the ends and iY2 = 1 / Y^2.  Differencing
+ * bk_sqrt_int loses digits as Y grows (its values reach Y^2: a band's mean
+ * half-width off by 5.5e-4 px at Y = 64, 7e-3 px at 256); instead, with
+ * y = Y sin(theta), the band spans delta = theta1 - theta0 around
+ * sigma = theta1 + theta0 and the integral is
+ *     (Y^2 / 2) (delta - sin delta) + (N / 2) (1 + cos sigma),
+ * N = Y^2 sin delta = y1 s0 - y0 s1: two positive terms, each formed without
+ * cancellation.  N = h (s0 + y0 (y1 + y0) / (s0 + s1)); delta - sin delta is
+ * the tail of asin's series (Cephes' asinf polynomial) up to sin delta = 0.5;
+ * Y^2 (1 + cos sigma) = Y^2 - y1 y0 + s1 s0, with Y^2 - y1 y0 taken from the
+ * distances to the nearer end.  For Y >= BK_ELLIPSE_DIRECT_Y only (bands
+ * are at most 1 px tall, so delta <= pi / 3 and s0 + s1 > 0); smaller
+ * ellipses lose at most 4e-5 px by differencing and keep it (cheaper). */
+#define BK_ELLIPSE_DIRECT_Y 16.0f
+BK_FN float bk_ellipse_band(float sb, float Y, float iY2, float y0, float y1, float s0, float s1) {
+  float h = y1 - y0, Y2 = Y * Y;
+  float N = h * (s0 + y0 * (y1 + y0) / (s0 + s1));
+  float x = N * iY2; /* sin delta, delta <= pi / 3 */
+  float dms;         /* delta - sin delta */
+  if (x <= 0.5f) {
+    float z = x * x;
+    dms = x * z * ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z + 7.4953002686e-2f) * z +
+                   1.6666752422e-1f);
+  } else {
+    float z = 0.5f * (1.0f - x), t = bk_sqrt(z);
+    dms = 1.57079632679489662f -
+          2.0f * (t + t * z * ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z +
+                               7.4953002686e-2f) * z + 1.6666752422e-1f)) - x;
+  }
+  float q; /* Y^2 - y1 y0 */
+  if (y0 >= 0.0f) {
+    float u0 = Y - y0, u1 = Y - y1;
+    q = Y * (u0 + u1) - u0 * u1;
+  } else if (y1 <= 0.0f) {
+    float v0 = Y + y0, v1 = Y + y1;
+    q = Y * (v0 + v1) - v0 * v1;
+  } else {
+    q = Y2 - y1 * y0;
+  }
+  return 0.5f * sb * (Y2 * dms + N * ((q + s1 * s0) * iY2));
+}
+
 /* Image y (down, relative to the sprite's row, centre oy rows below it) of
  * the top edge of sub-row band sr of sprite row dy; band (dy, nsub - 1) ends
  * where band (dy + 1, 0) begins, and both sides take this same value. */
@@ -224,10 +267,14 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
       if (ra < dy0) ra = dy0;
       if (rb > dy1) rb = dy1;
       /* the bands' camera-y edges, clipped to the ellipse; consecutive bands
-       * share an edge bit for bit, and the antiderivative there */
+       * share an edge bit for bit, and what is taken there: the square root
+       * (large ellipses, integrated per band) or the antiderivative */
+      const int direct = Y >= BK_ELLIPSE_DIRECT_Y;
+      float iY2 = 1.0f / (Y * Y);
       float y1 = -bk_band_top(ra, 0, oy, hsub);
       y1 = y1 > Y ? Y : (y1 < -Y ? -Y : y1);
-      float F1 = bk_sqrt_int(sb, Y, y1);
+      float r1 = (Y - y1) * (Y + y1);
+      float w1 = direct ? bk_sqrt(r1 > 0.0f ? r1 : 0.0f) : bk_sqrt_int(sb, Y, y1);
       for (int dy = ra; dy <= rb; ++dy)
         for (int sr = 0; sr < nsub; ++sr) {
           float y0 = -(sr + 1 < nsub ? bk_band_top(dy, sr + 1, oy, hsub) : bk_band_top(dy + 1, 0, oy, hsub));
@@ -235,10 +282,11 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
           float h = y1 - y0;
           if (!(h > 0.0f)) continue;
           float mid = -q12 * 0.5f * (y1 + y0); /* mean of -q12 y */
-          float F0 = bk_sqrt_int(sb, Y, y0);
-          float hw = (F1 - F0) / h; /* mean sqrt */
+          float r0 = (Y - y0) * (Y + y0);
+          float w0 = direct ? bk_sqrt(r0 > 0.0f ? r0 : 0.0f) : bk_sqrt_int(sb, Y, y0);
+          float hw = (direct ? bk_ellipse_band(sb, Y, iY2, y0, y1, w0, w1) : w1 - w0) / h; /* mean sqrt */
           y1 = y0;
-          F1 = F0;
+          w1 = w0;
           if (!(hw > 0.0f)) continue;
           bk_span_add(D + (dy - dy0) * rstride, width, cx + (mid - hw) * iq11, cx + (mid + hw) * iq11, c,
                       amp * h);
