@@ -175,7 +175,8 @@ BK_FN float bk_sqrt_int(float sb, float Y, float y) {
 /* Integral over [y0, y1] (y0 < y1, both in [-Y, Y]) of sb sqrt(Y^2 - y^2),
  * given the square roots s0, s1 at the ends and iY2 = 1 / Y^2.  Differencing
  * bk_sqrt_int loses digits as Y grows (its values reach Y^2: a band's mean
- * half-width off by 5.5e-4 px at Y = 64, 7e-3 px at 256); instead, with
+ * half-width off by 5.5e-4 px at Y = 64, 7e-3 px at 256, 0.15 px at 700,
+ * worst over band offsets); instead, with
  * y = Y sin(theta), the band spans delta = theta1 - theta0 around
  * sigma = theta1 + theta0 and the integral is
  *     (Y^2 / 2) (delta - sin delta) + (N / 2) (1 + cos sigma),
@@ -184,9 +185,10 @@ BK_FN float bk_sqrt_int(float sb, float Y, float y) {
  * the tail of asin's series (Cephes' asinf polynomial) up to sin delta = 0.5;
  * Y^2 (1 + cos sigma) = Y^2 - y1 y0 + s1 s0, with Y^2 - y1 y0 taken from the
  * distances to the nearer end.  For Y >= BK_ELLIPSE_DIRECT_Y only (bands
- * are at most 1 px tall, so delta <= pi / 3 and s0 + s1 > 0); smaller
- * ellipses lose at most 4e-5 px by differencing and keep it (cheaper). */
-#define BK_ELLIPSE_DIRECT_Y 16.0f
+ * are at most 1 px tall, so delta <= pi / 3 and s0 + s1 > 0): per band it
+ * costs more (a 1080p frame of 32-64 px round sprites took 6-22% longer),
+ * and smaller ellipses lose at most 2.3e-3 px by differencing. */
+#define BK_ELLIPSE_DIRECT_Y 128.0f
 BK_FN float bk_ellipse_band(float sb, float Y, float iY2, float y0, float y1, float s0, float s1) {
   float h = y1 - y0, Y2 = Y * Y;
   float N = h * (s0 + y0 * (y1 + y0) / (s0 + s1));

@@ -295,6 +295,55 @@ TEST(LevelsOfDetail, CpuAndOpenCLAgreeAndRepeat) {
   }
 }
 
+// A large round sprite's bands are integrated directly (bk_ellipse_band, from
+// a half-height of BK_ELLIPSE_DIRECT_Y): differencing the antiderivative
+// there would put a band's mean half-width off by up to 2.3e-3 px at
+// Y = 128, 7.2e-3 px at 256 and 0.15 px at 700 (worst over band offsets,
+// against double precision).  Measured with the direct form: 2.7e-5,
+// 5.6e-5 and 1.6e-4 px; bound 1e-4 px per 256 px of half-height.  A whole
+// sprite of R = 300 still sums to its analytic area (bound 3e-6).
+TEST(SpanPath, LargeEllipseBandsKeepTheirDigits) {
+  auto Fd = [](double Y, double y) {
+    double r = Y * Y - y * y;
+    return 0.5 * (y * std::sqrt(r > 0 ? r : 0) + Y * Y * std::asin(std::fmax(-1.0, std::fmin(1.0, y / Y))));
+  };
+  for (float Y : {128.f, 256.f, 700.f}) {
+    ASSERT_GE(Y, BK_ELLIPSE_DIRECT_Y);
+    double worst = 0, worst_diff = 0;
+    for (float off : {0.f, 0.13f, 0.37f, 0.5f, 0.71f})
+      for (int b = 0; b < (int)(2 * Y) + 1; ++b) {
+        float y1 = std::fmin(Y, Y - off - (float)b), y0 = std::fmax(-Y, y1 - 1.f);
+        if (!(y1 > y0)) continue;
+        float r0 = (Y - y0) * (Y + y0), r1 = (Y - y1) * (Y + y1);
+        float s0 = std::sqrt(std::fmax(r0, 0.f)), s1 = std::sqrt(std::fmax(r1, 0.f));
+        double h = (double)y1 - y0, ref = (Fd(Y, y1) - Fd(Y, y0)) / h;
+        float direct = bk_ellipse_band(1.f, Y, 1.f / (Y * Y), y0, y1, s0, s1) / (y1 - y0);
+        float diff = (bk_sqrt_int(1.f, Y, y1) - bk_sqrt_int(1.f, Y, y0)) / (y1 - y0);
+        worst = std::max(worst, std::fabs(direct - ref));
+        worst_diff = std::max(worst_diff, std::fabs(diff - ref));
+      }
+    std::printf("Y %.0f: worst half-width error %.2e px direct, %.2e px differenced\n", Y, worst, worst_diff);
+    EXPECT_LT(worst, 1e-4 * Y / 256.f) << "Y " << Y;
+  }
+  Lens lens = preset("ideal");
+  auto L = lens.block(1920, 1080);
+  for (float oy : {0.f, 0.3f}) {
+    float R = 300.f;
+    int h = bk_footprint(R), W = 2 * h + 8, rstride = 4 * (W + 1);
+    std::vector<float> D((size_t)(2 * h + 1) * rstride, 0.f);
+    float c[4] = {1, 1, 1, 1};
+    bk_span_sprite(L.data(), R, 0.8f, 0.6f, 0.8f, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c);
+    double tot = 0;
+    for (int r = 0; r <= 2 * h; ++r) {
+      double a = 0;
+      for (int x = 0; x < W; ++x) tot += (a += D[(size_t)r * rstride + 4 * x]);
+    }
+    double e = std::fabs(tot / bk_span_area(L.data(), R, 0.8f) - 1);
+    std::printf("R 300, oy %.1f: |sum / area - 1| %.2e\n", oy, e);
+    EXPECT_LT(e, 3e-6);
+  }
+}
+
 // The span path's normalisation is analytic (bk_span_area): every pixel row
 // carries exactly its share of the ring staircase's area, so the emitted
 // weights must sum to that area for every radius, squeeze, direction and
