@@ -120,6 +120,13 @@ BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, bk_float
   bk_st4(bk_ld4(d2 + 4) + c * w3, d2 + 4);
 }
 
+/* The segment of a monotone chain (n vertices, cy non-decreasing) that holds
+ * y, walking down from segment j. */
+BK_FN int bk_chain_seek(const float* cy, int n, int j, float y) {
+  while (j < n - 2 && cy[j + 1] <= y) ++j;
+  return j;
+}
+
 /* Integral over [y0, y1] of x(y) along a monotone chain (vertices top to
  * bottom, y non-decreasing, n of them, cs the slopes dx/dy, cI[j] the
  * integral over segment j), for cy[0] <= y0 <= y1 <= cy[n - 1], where *i is
@@ -130,8 +137,7 @@ BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, bk_float
  * term is larger than the band's own (no cancellation of running sums). */
 BK_FN float bk_chain_int(const float* cx, const float* cy, const float* cs, const float* cI, int n, int* i,
                          float y0, float y1) {
-  int j = *i, k = j;
-  while (k < n - 2 && cy[k + 1] <= y1) ++k;
+  int j = *i, k = bk_chain_seek(cy, n, j, y1);
   *i = k;
   if (k == j) return (y1 - y0) * (cx[j] + (0.5f * (y0 + y1) - cy[j]) * cs[j]);
   float e = cy[j + 1];
@@ -145,31 +151,44 @@ BK_FN float bk_chain_int(const float* cx, const float* cy, const float* cs, cons
  * 1 - |y| / Y taken as (Y - |y|) / Y: near the ends, where asin is steep, the
  * rounding of y / Y would cost up to 2e-4 of a sprite's energy.  The same on
  * both paths and cheaper than a library call. */
+BK_FN float bk_asin_poly(float z) {
+  return (((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z + 7.4953002686e-2f) * z +
+         1.6666752422e-1f;
+}
+/* asin(x) - x for 0 <= x <= 1/2 */
+BK_FN float bk_asin_tail(float x) {
+  float z = x * x;
+  return x * z * bk_asin_poly(z);
+}
+/* asin(1 - 2 z) for 0 <= z <= 1/4 */
+BK_FN float bk_asin_1m2z(float z) {
+  float t = bk_sqrt(z);
+  return 1.57079632679489662f - 2.0f * (t + t * z * bk_asin_poly(z));
+}
 BK_FN float bk_asin_ratio(float y, float Y) {
-  float a = bk_fabs(y), z, r;
+  float a = bk_fabs(y), r;
   if (a >= Y) {
     r = 1.57079632679489662f;
   } else if (a > 0.5f * Y) {
-    z = 0.5f * (Y - a) / Y;
-    float t = bk_sqrt(z);
-    r = 1.57079632679489662f - 2.0f * (t + t * z * ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z +
-                                                      4.5470025998e-2f) * z + 7.4953002686e-2f) * z +
-                                                    1.6666752422e-1f));
+    r = bk_asin_1m2z(0.5f * (Y - a) / Y);
   } else {
     float x = a / Y;
-    z = x * x;
-    r = x + x * z * ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z +
-                      7.4953002686e-2f) * z + 1.6666752422e-1f);
+    r = x + bk_asin_tail(x);
   }
   return y < 0.0f ? -r : r;
+}
+
+/* sqrt(Y^2 - y^2) for |y| <= Y, as sqrt((Y - y)(Y + y)) (no rounding of y^2) */
+BK_FN float bk_ellipse_s(float Y, float y) {
+  float r = (Y - y) * (Y + y);
+  return bk_sqrt(r > 0.0f ? r : 0.0f);
 }
 
 /* Antiderivative of sb sqrt(Y^2 - y^2) (= sqrt(a - b y^2) with b = sb^2,
  * a = b Y^2) for |y| <= Y.  Rows telescope through it, so a sprite's total
  * is exact whatever the rounding inside. */
 BK_FN float bk_sqrt_int(float sb, float Y, float y) {
-  float r = (Y - y) * (Y + y);
-  return 0.5f * sb * (y * bk_sqrt(r > 0.0f ? r : 0.0f) + Y * Y * bk_asin_ratio(y, Y));
+  return 0.5f * sb * (y * bk_ellipse_s(Y, y) + Y * Y * bk_asin_ratio(y, Y));
 }
 
 /* Integral over [y0, y1] (y0 < y1, both in [-Y, Y]) of sb sqrt(Y^2 - y^2),
@@ -193,17 +212,8 @@ BK_FN float bk_ellipse_band(float sb, float Y, float iY2, float y0, float y1, fl
   float h = y1 - y0, Y2 = Y * Y;
   float N = h * (s0 + y0 * (y1 + y0) / (s0 + s1));
   float x = N * iY2; /* sin delta, delta <= pi / 3 */
-  float dms;         /* delta - sin delta */
-  if (x <= 0.5f) {
-    float z = x * x;
-    dms = x * z * ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z + 7.4953002686e-2f) * z +
-                   1.6666752422e-1f);
-  } else {
-    float z = 0.5f * (1.0f - x), t = bk_sqrt(z);
-    dms = 1.57079632679489662f -
-          2.0f * (t + t * z * ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z +
-                               7.4953002686e-2f) * z + 1.6666752422e-1f)) - x;
-  }
+  /* delta - sin delta */
+  float dms = x <= 0.5f ? bk_asin_tail(x) : bk_asin_1m2z(0.5f * (1.0f - x)) - x;
   float q; /* Y^2 - y1 y0 */
   if (y0 >= 0.0f) {
     float u0 = Y - y0, u1 = Y - y1;
@@ -222,6 +232,10 @@ BK_FN float bk_ellipse_band(float sb, float Y, float iY2, float y0, float y1, fl
  * where band (dy + 1, 0) begins, and both sides take this same value. */
 BK_FN float bk_band_top(int dy, int sr, float oy, float hsub) {
   return (((float)dy - oy) - 0.5f) + (float)sr * hsub;
+}
+/* ... and of its bottom edge: the next band's top */
+BK_FN float bk_band_bottom(int dy, int sr, int nsub, float oy, float hsub) {
+  return sr + 1 < nsub ? bk_band_top(dy, sr + 1, oy, hsub) : bk_band_top(dy + 1, 0, oy, hsub);
 }
 
 /* sub-rows per pixel row: small sprites, whose outline spans few rows, are
@@ -272,20 +286,18 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
        * share an edge bit for bit, and what is taken there: the square root
        * (large ellipses, integrated per band) or the antiderivative */
       const int direct = Y >= BK_ELLIPSE_DIRECT_Y;
-      float iY2 = 1.0f / (Y * Y);
+      float iY2 = direct ? 1.0f / (Y * Y) : 0.0f;
       float y1 = -bk_band_top(ra, 0, oy, hsub);
       y1 = y1 > Y ? Y : (y1 < -Y ? -Y : y1);
-      float r1 = (Y - y1) * (Y + y1);
-      float w1 = direct ? bk_sqrt(r1 > 0.0f ? r1 : 0.0f) : bk_sqrt_int(sb, Y, y1);
+      float w1 = direct ? bk_ellipse_s(Y, y1) : bk_sqrt_int(sb, Y, y1);
       for (int dy = ra; dy <= rb; ++dy)
         for (int sr = 0; sr < nsub; ++sr) {
-          float y0 = -(sr + 1 < nsub ? bk_band_top(dy, sr + 1, oy, hsub) : bk_band_top(dy + 1, 0, oy, hsub));
+          float y0 = -bk_band_bottom(dy, sr, nsub, oy, hsub);
           y0 = y0 > Y ? Y : (y0 < -Y ? -Y : y0);
           float h = y1 - y0;
           if (!(h > 0.0f)) continue;
           float mid = -q12 * 0.5f * (y1 + y0); /* mean of -q12 y */
-          float r0 = (Y - y0) * (Y + y0);
-          float w0 = direct ? bk_sqrt(r0 > 0.0f ? r0 : 0.0f) : bk_sqrt_int(sb, Y, y0);
+          float w0 = direct ? bk_ellipse_s(Y, y0) : bk_sqrt_int(sb, Y, y0);
           float hw = (direct ? bk_ellipse_band(sb, Y, iY2, y0, y1, w0, w1) : w1 - w0) / h; /* mean sqrt */
           y1 = y0;
           w1 = w0;
@@ -356,11 +368,11 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
      * consecutive bands share an edge bit for bit */
     float y0 = bk_band_top(ra, 0, oy, hsub) * inv;
     y0 = y0 < ytop ? ytop : (y0 > ybot ? ybot : y0);
-    while (ia < na - 2 && ay[ia + 1] <= y0) ++ia;
-    while (ib < nb - 2 && by[ib + 1] <= y0) ++ib;
+    ia = bk_chain_seek(ay, na, ia, y0);
+    ib = bk_chain_seek(by, nb, ib, y0);
     for (int dy = ra; dy <= rb; ++dy)
       for (int sr = 0; sr < nsub; ++sr) {
-        float y1 = (sr + 1 < nsub ? bk_band_top(dy, sr + 1, oy, hsub) : bk_band_top(dy + 1, 0, oy, hsub)) * inv;
+        float y1 = bk_band_bottom(dy, sr, nsub, oy, hsub) * inv;
         y1 = y1 < ytop ? ytop : (y1 > ybot ? ybot : y1);
         if (!(y1 > y0)) continue;
         float ih = rho / (y1 - y0);

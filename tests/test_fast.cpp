@@ -295,6 +295,22 @@ TEST(LevelsOfDetail, CpuAndOpenCLAgreeAndRepeat) {
   }
 }
 
+// The sum of the weights one span-path sprite emits (centre at a fractional
+// column, oy rows below its row), over its analytic area, minus 1.
+static double span_sum_error(const std::vector<float>& L, float R, float s, float ex, float ey, float oy) {
+  int h = bk_footprint(R);
+  int W = 4 * h + 8, rstride = 4 * (W + 1);
+  std::vector<float> D((size_t)(2 * h + 1) * rstride, 0.f);
+  float c[4] = {1, 1, 1, 1};
+  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c);
+  double tot = 0;
+  for (int r = 0; r <= 2 * h; ++r) {
+    double a = 0;
+    for (int x = 0; x < W; ++x) tot += (a += D[(size_t)r * rstride + 4 * x]);
+  }
+  return std::fabs(tot / bk_span_area(L.data(), R, s) - 1);
+}
+
 // A large round sprite's bands are integrated directly (bk_ellipse_band, from
 // a half-height of BK_ELLIPSE_DIRECT_Y): differencing the antiderivative
 // there would put a band's mean half-width off by up to 2.3e-3 px at
@@ -314,8 +330,7 @@ TEST(SpanPath, LargeEllipseBandsKeepTheirDigits) {
       for (int b = 0; b < (int)(2 * Y) + 1; ++b) {
         float y1 = std::fmin(Y, Y - off - (float)b), y0 = std::fmax(-Y, y1 - 1.f);
         if (!(y1 > y0)) continue;
-        float r0 = (Y - y0) * (Y + y0), r1 = (Y - y1) * (Y + y1);
-        float s0 = std::sqrt(std::fmax(r0, 0.f)), s1 = std::sqrt(std::fmax(r1, 0.f));
+        float s0 = bk_ellipse_s(Y, y0), s1 = bk_ellipse_s(Y, y1);
         double h = (double)y1 - y0, ref = (Fd(Y, y1) - Fd(Y, y0)) / h;
         float direct = bk_ellipse_band(1.f, Y, 1.f / (Y * Y), y0, y1, s0, s1) / (y1 - y0);
         float diff = (bk_sqrt_int(1.f, Y, y1) - bk_sqrt_int(1.f, Y, y0)) / (y1 - y0);
@@ -328,17 +343,7 @@ TEST(SpanPath, LargeEllipseBandsKeepTheirDigits) {
   Lens lens = preset("ideal");
   auto L = lens.block(1920, 1080);
   for (float oy : {0.f, 0.3f}) {
-    float R = 300.f;
-    int h = bk_footprint(R), W = 2 * h + 8, rstride = 4 * (W + 1);
-    std::vector<float> D((size_t)(2 * h + 1) * rstride, 0.f);
-    float c[4] = {1, 1, 1, 1};
-    bk_span_sprite(L.data(), R, 0.8f, 0.6f, 0.8f, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c);
-    double tot = 0;
-    for (int r = 0; r <= 2 * h; ++r) {
-      double a = 0;
-      for (int x = 0; x < W; ++x) tot += (a += D[(size_t)r * rstride + 4 * x]);
-    }
-    double e = std::fabs(tot / bk_span_area(L.data(), R, 0.8f) - 1);
+    double e = span_sum_error(L, 300.f, 0.8f, 0.6f, 0.8f, oy);
     std::printf("R 300, oy %.1f: |sum / area - 1| %.2e\n", oy, e);
     EXPECT_LT(e, 3e-6);
   }
@@ -361,17 +366,7 @@ TEST(SpanPath, WeightsSumToTheAnalyticAreaAtEveryRadius) {
       float s = t % 3 == 0 ? 1.f : 0.55f + 0.4f * ((t * 7) % 10) / 10.f;
       float ang = 0.37f * t, ex = std::cos(ang), ey = std::sin(ang);
       float oy = ((t * 13) % 17) / 17.f - 0.5f;
-      int h = bk_footprint(R);
-      int W = 4 * h + 8, rstride = 4 * (W + 1);
-      std::vector<float> D((size_t)(2 * h + 1) * rstride, 0.f);
-      float c[4] = {1, 1, 1, 1};
-      bk_span_sprite(L.data(), R, s, ex, ey, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c);
-      double tot = 0;
-      for (int r = 0; r <= 2 * h; ++r) {
-        double a = 0;
-        for (int x = 0; x < W; ++x) tot += (a += D[(size_t)r * rstride + 4 * x]);
-      }
-      double e = std::fabs(tot / bk_span_area(L.data(), R, s) - 1);
+      double e = span_sum_error(L, R, s, ex, ey, oy);
       if (e > worst) { worst = e; worst_R = R; }
     }
     std::printf("%s: worst |sum / area - 1| %.2e at R %.2f\n", name, worst, worst_R);
