@@ -481,6 +481,59 @@ void write_window(const std::string& path, int x0, int y0, int w, int h, int fw,
 // The display window is 64x48; the overscan input adds 12 px on every side
 // (the largest sprite reaches 8 px).  Its display region matches a render of a
 // much larger window; the same input cropped to the display window does not.
+// The guide's particles prepared once (GuideCache) give every guided colour
+// layer the same pixels as preparing them per layer: the beauty's render fills
+// the cache, each layer's render takes it; another guide refills it.
+TEST(Aov, GuideCacheRendersTheSameLayers) {
+  const int w = 160, h = 96;
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 64;
+  const float zf = (float)bt::depth_for_radius(cam, 24, w), zn = (float)bt::depth_for_radius(cam, -10, w);
+  const float zl = (float)bt::depth_for_radius(cam, 40, w), zm = (float)bt::depth_for_radius(cam, -5, w);
+  bt::Frame beauty(w, h, zf, 0.2f, 0.25f, 0.3f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      float t = ((x / 5 + y / 3) % 2) ? 0.7f : 0.1f;  // texture, so the merging has choices to make
+      if (x >= 50 && x < 90 && y >= 20 && y < 70) beauty.set(x, y, t, 0.5f * t, 0.2f, zn);
+      else if (x == 90 && y >= 20 && y < 70) beauty.set(x, y, 0.4f, 0.3f, 0.25f, zm);  // a ghost at the edge
+      else beauty.set(x, y, 0.2f + 0.3f * t, 0.25f, 0.3f, zf);
+    }
+  beauty.set(20, 15, 60.f, 40.f, 20.f, zl);  // lights: highlights keep full resolution
+  beauty.set(130, 80, 30.f, 30.f, 90.f, zl);
+  std::vector<float> layer(beauty.rgba.size()), other(beauty.rgba.size());
+  for (size_t i = 0; i < layer.size(); i += 4) {
+    for (int k = 0; k < 3; ++k) layer[i + k] = 0.5f * beauty.rgba[i + (k + 1) % 3];
+    layer[i + 3] = beauty.rgba[i + 3];
+  }
+  for (size_t i = 0; i < other.size(); ++i) other[i] = (i % 4 == 3) ? beauty.rgba[i] : 0.8f * beauty.rgba[i];
+  Lens lens = preset("heptagon");
+  RenderOptions o;
+  o.path = RenderOptions::Path::Cpu;
+  FrameInput bi = beauty.input(), li = bi;
+  li.rgba = layer.data();
+  li.guide = beauty.rgba.data();
+  RenderStats st;
+  const auto plain = render_frame(li, cam, lens, o, &st);
+  ASSERT_GT(st.lod_particles, 0) << "no coarse level: the test would not see the merging";
+  GuideCache cache;
+  const auto b_cached = render_frame(bi, cam, lens, o, nullptr, &cache);
+  EXPECT_EQ(b_cached, render_frame(bi, cam, lens, o));  // the beauty itself is unchanged
+  EXPECT_FALSE(cache.col.empty());
+  const auto cached = render_frame(li, cam, lens, o, nullptr, &cache);
+  EXPECT_EQ(cache.reused, 1);
+  EXPECT_EQ(cached, plain) << "the cached guide changed the layer";
+  // another guide: not taken from the cache, which it refills
+  FrameInput oi = li;
+  oi.guide = other.data();
+  const auto other_plain = render_frame(oi, cam, lens, o);
+  const auto other_cached = render_frame(oi, cam, lens, o, nullptr, &cache);
+  EXPECT_EQ(cache.reused, 1);
+  EXPECT_EQ(other_cached, other_plain);
+  EXPECT_NE(other_plain, plain);  // the guide matters here
+  EXPECT_EQ(render_frame(oi, cam, lens, o, nullptr, &cache), other_plain);
+  EXPECT_EQ(cache.reused, 2);
+}
+
 TEST(Overscan, EdgeMatchesLargerWindowAndBeatsCroppedInput) {
   const int FW = 64, FH = 48, OS = 12, BIG = 40;
   std::string d = dir("overscan");

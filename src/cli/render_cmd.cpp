@@ -270,7 +270,10 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
   // beauty guides them), so the layers still add up to the beauty
   const bool guided = !args.has("--aov-independent");
   RenderStats st;
-  std::vector<float> out = render_frame(fi, cam, lens, fopt, &st);
+  // the beauty's particles guide every colour layer: prepared once, here
+  GuideCache guide_cache;
+  GuideCache* gc = guided && any_colour ? &guide_cache : nullptr;
+  std::vector<float> out = render_frame(fi, cam, lens, fopt, &st, gc);
   if (st.invalid_color)
     log_warn(in_path + ": " + std::to_string(st.invalid_color) +
              " pixels with NaN or Inf colour; replaced by the mean of their valid neighbours before the blur");
@@ -328,7 +331,7 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
       li.rgba = rgba.data();
       if (guided) li.guide = pass.rgba.data();
       RenderStats lst;
-      std::vector<float> lo = render_frame(li, cam, lens, fopt, &lst);
+      std::vector<float> lo = render_frame(li, cam, lens, fopt, &lst, gc);
       if (lst.invalid_color)
         log_warn(in_path + ": layer " + Ly.name + ": " + std::to_string(lst.invalid_color) +
                  " pixels with NaN or Inf colour (inpainted; the layers may no longer add up there)");
@@ -340,6 +343,9 @@ std::string FrameRenderer::render(const Job& job, Loaded&& L) {
         for (size_t i = 0; i < npix; ++i) v[i] = lo[4 * i + k];
       }
     }
+    if (gc && gc->reused)
+      log_verbose(in_path + ": the beauty's particles were prepared once and guided " + std::to_string(gc->reused) +
+                  " colour layers");
     for (size_t e = 0; e < pass.extra.size(); ++e) {
       Channel& c = pass.extra[e];
       if (!rendered[e].empty()) {

@@ -1415,7 +1415,7 @@ std::shared_ptr<ClRuntime> shared_cl_runtime(const std::string& device, std::str
 }
 
 std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const Lens& lens,
-                                const RenderOptions& opt, RenderStats* stats_out) {
+                                const RenderOptions& opt, RenderStats* stats_out, GuideCache* cache) {
   RenderStats st;
   double t0 = now_ms();
   if (in.width <= 0 || in.height <= 0) throw Error("render: empty frame");
@@ -1431,19 +1431,39 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   // weights are the beauty's particles, prepared alongside (the same
   // decisions give the same grids)
   std::vector<float> guide_col;
-  if (in.guide && detail > 0.f) {
+  // the guide's particles: from the cache when it holds this guide's
+  const float* gsrc = in.guide ? in.guide : in.rgba;
+  const void* key[5] = {gsrc, in.z, &cam, &lens, &opt};
+  const bool hit = cache && detail > 0.f && !cache->col.empty() && cache->width == in.width &&
+                   cache->height == in.height && std::equal(key, key + 5, cache->key);
+  if (cache && detail > 0.f && !hit) {
+    cache->col.clear();
+    std::copy(key, key + 5, cache->key);
+    cache->width = in.width;
+    cache->height = in.height;
+    if (!in.guide) cache->col = P.col;  // the frame guides itself: these are its guide's particles
+  }
+  const std::vector<float>* gcol = &guide_col;
+  if (in.guide && detail > 0.f && hit) {
+    gcol = &cache->col;
+    ++cache->reused;
+  } else if (in.guide && detail > 0.f) {
     FrameInput gi = in;
     gi.rgba = in.guide;
     gi.guide = nullptr;
     RenderStats gst;
     Particles G = prepare(gi, cam, lens, lr, opt.max_layers, thread_count(opt.threads), opt.fill_hidden, opt.snap_edges,
                           opt.soft_layers, gst);
-    if (G.col.size() != P.col.size())
-      throw Error("render: the guide's particles do not match the colour layer's (" + std::to_string(G.col.size()) +
-                  " and " + std::to_string(P.col.size()) + " floats)");
     guide_col = std::move(G.col);
+    if (cache) {
+      cache->col = std::move(guide_col);
+      gcol = &cache->col;
+    }
   }
-  build_levels(P, lr, thread_count(opt.threads), st, guide_col.empty() ? P.col.data() : guide_col.data());
+  if (!gcol->empty() && gcol->size() != P.col.size())
+    throw Error("render: the guide's particles do not match the colour layer's (" + std::to_string(gcol->size()) +
+                " and " + std::to_string(P.col.size()) + " floats)");
+  build_levels(P, lr, thread_count(opt.threads), st, gcol->empty() ? P.col.data() : gcol->data());
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
   std::vector<float> out;

@@ -117,9 +117,29 @@ struct FrameInput {
   int full_width = 0, full_height = 0;
 };
 
+// The particles of a guide (FrameInput::guide), prepared once for all the
+// colour layers it guides.  A guided render prepares the guide's particles
+// alongside its own (the same depth-edge splits, fill and merging decisions);
+// they depend on the guide's colour, the depth, the camera, the lens and the
+// options, not on the layer's colour, so a pass with n colour layers need not
+// prepare them n times.  Pass the same cache to the beauty's own render
+// (FrameInput::guide null: it is its own guide) and to every layer's render
+// with guide = the beauty's rgba: the first fills it, the rest reuse it; the
+// output is the same as without the cache.  The cache is keyed on the
+// addresses of the guide's colour, the depth, the camera, the lens and the
+// options and on the frame's size: the caller keeps those objects alive and
+// unchanged between the renders that share it (any other key refills it).
+struct GuideCache {
+  const void* key[5] = {nullptr, nullptr, nullptr, nullptr, nullptr};
+  int width = 0, height = 0;
+  std::vector<float> col;  // the guide's particle colours, before merging into levels
+  int reused = 0;          // renders that took them from here
+};
+
 // Renders; returns RGBA (width * height * 4).  Throws bokeh::Error.
 std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const Lens& lens,
-                                const RenderOptions& opt, RenderStats* stats = nullptr);
+                                const RenderOptions& opt, RenderStats* stats = nullptr,
+                                GuideCache* guide_cache = nullptr);
 
 // Asks the C allocator to keep freed frame-sized buffers for the next frame
 // instead of handing them back to the kernel (a fresh page costs a fault and
