@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <climits>
 #include <cmath>
 #include <map>
 #include <mutex>
@@ -456,6 +457,23 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       hr[i] = es.secR[i];
       hl[i] = plan.layer_of(es.secR[i]);
     }
+  // per 4x4 cell, the nearest layer among its pixels that nothing hides yet
+  // (own layer, no hidden particle; INT_MAX: none): layer l's fill has work
+  // in a cell exactly where this is below l
+  std::vector<int> open_min((size_t)cw * chh, INT_MAX);
+  auto cell_open = [&](int cx0, int cy0) {
+    int m = INT_MAX;
+    for (int y = cy0 * cs; y < std::min(h, cy0 * cs + cs); ++y)
+      for (int x = cx0 * cs; x < std::min(w, cx0 * cs + cs); ++x) {
+        size_t i = (size_t)y * w + x;
+        if (own[i] >= 0 && hl[i] < 0) m = std::min(m, own[i]);
+      }
+    return m;
+  };
+  if (fill)
+    parallel_for(chh, threads, [&](int cy0, int) {
+      for (int cx0 = 0; cx0 < cw; ++cx0) open_min[(size_t)cy0 * cw + cx0] = cell_open(cx0, cy0);
+    });
   // rear-most layers first: where several surfaces could be behind an occluder,
   // the farthest one present is the one it hides (occluders are in front)
   for (int l = P.nlayers - 1; fill && l >= 1; --l) {
@@ -471,12 +489,11 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     const int margin = (int)std::ceil(3.0 * reach_max) + 2 * cs;
     const int wx0 = std::max(0, bx0[l] - margin), wx1 = std::min(w - 1, bx1[l] + margin);
     const int wy0 = std::max(0, by0[l] - margin), wy1 = std::min(h - 1, by1[l] + margin);
+    const int cy_lo = wy0 / cs, cy_hi = wy1 / cs, cx_lo = wx0 / cs, cx_hi = wx1 / cs;
     bool any = false, need = false;
-    for (int y = wy0; y <= wy1 && !need; ++y)
-      for (int x = wx0; x <= wx1; ++x) {
-        size_t i = (size_t)y * w + x;
-        if (own[i] >= 0 && own[i] < l && hl[i] < 0) { need = true; break; }
-      }
+    for (int cy0 = cy_lo; cy0 <= cy_hi && !need; ++cy0)
+      for (int cx0 = cx_lo; cx0 <= cx_hi; ++cx0)
+        if (open_min[(size_t)cy0 * cw + cx0] < l) { need = true; break; }
     if (!need) continue;
     // per row of cells (each cell's sum in the same order as a serial pass)
     std::vector<unsigned char> any_w(threads, 0);
@@ -528,17 +545,10 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     // 5%), searched no coarser than any pixel's reach could accept.
     std::vector<float> cell((size_t)cw * chh * 5, 0.f);  // rgba mean, R mean
     std::vector<int> cell_lev((size_t)cw * chh, -1);
-    const int cy_lo = wy0 / cs, cy_hi = wy1 / cs, cx_lo = wx0 / cs, cx_hi = wx1 / cs;
     parallel_for(cy_hi - cy_lo + 1, threads, [&](int cyr, int) {
       const int cy0 = cy_lo + cyr;
       for (int cx0 = cx_lo; cx0 <= cx_hi; ++cx0) {
-        bool want = false;
-        for (int y = cy0 * cs; y < std::min(h, cy0 * cs + cs) && !want; ++y)
-          for (int x = cx0 * cs; x < std::min(w, cx0 * cs + cs); ++x) {
-            size_t i = (size_t)y * w + x;
-            if (own[i] >= 0 && own[i] < l && hl[i] < 0) { want = true; break; }
-          }
-        if (!want) continue;
+        if (open_min[(size_t)cy0 * cw + cx0] >= l) continue;  // nothing here for this layer to fill
         for (size_t k = 0; k < lev.size(); ++k) {
           double dist = (double)cs * (1 << k);
           if (dist > reach_max) break;
@@ -565,25 +575,31 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
         }
       }
     });
-    parallel_for(wy1 - wy0 + 1, threads, [&](int yr, int) {
-      const int y = wy0 + yr;
-      for (int x = wx0; x <= wx1; ++x) {
-        size_t i = (size_t)y * w + x;
-        if (own[i] < 0 || own[i] >= l || hl[i] >= 0) continue;
-        size_t ci = (size_t)(y / cs) * cw + x / cs;
+    // per cell that found a surface, its pixels inside the window (each
+    // pixel's fill is its own, so the order does not matter)
+    parallel_for(cy_hi - cy_lo + 1, threads, [&](int cyr, int) {
+      const int cy0 = cy_lo + cyr;
+      for (int cx0 = cx_lo; cx0 <= cx_hi; ++cx0) {
+        size_t ci = (size_t)cy0 * cw + cx0;
         int k = cell_lev[ci];
         if (k < 0) continue;
         const float* a = &cell[ci * 5];
-        // too far to matter here: the background shows within the occluder's
-        // blur of its edge, and the background's own blur reaches as far under it
-        double dist = (double)cs * (1 << k);
-        if (dist > std::max(std::fabs((double)a[4]), (double)std::fabs(R[i])) + 8.0) continue;
-        // what the pixel's own particle hides: as much as it covers (its alpha)
-        float cover = std::clamp(rgba[4 * i + 3], 0.f, 1.f);
-        if (cover <= 0.f) continue;
-        for (int j = 0; j < 4; ++j) hc[4 * i + j] = a[j] * cover;
-        hr[i] = a[4];
-        hl[i] = l;
+        for (int y = std::max(wy0, cy0 * cs); y <= std::min(wy1, cy0 * cs + cs - 1); ++y)
+          for (int x = std::max(wx0, cx0 * cs); x <= std::min(wx1, cx0 * cs + cs - 1); ++x) {
+            size_t i = (size_t)y * w + x;
+            if (own[i] < 0 || own[i] >= l || hl[i] >= 0) continue;
+            // too far to matter here: the background shows within the occluder's
+            // blur of its edge, and the background's own blur reaches as far under it
+            double dist = (double)cs * (1 << k);
+            if (dist > std::max(std::fabs((double)a[4]), (double)std::fabs(R[i])) + 8.0) continue;
+            // what the pixel's own particle hides: as much as it covers (its alpha)
+            float cover = std::clamp(rgba[4 * i + 3], 0.f, 1.f);
+            if (cover <= 0.f) continue;
+            for (int j = 0; j < 4; ++j) hc[4 * i + j] = a[j] * cover;
+            hr[i] = a[4];
+            hl[i] = l;
+          }
+        open_min[ci] = cell_open(cx0, cy0);
       }
     });
   }
@@ -608,7 +624,9 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       size_t s = (size_t)y * w + x, p = np + (size_t)gy * P.pw + gx;
       if (hl[s] < 0) continue;
       for (int k = 0; k < 4; ++k) P.col[4 * p + k] = hc[4 * s + k];
-      set_geometry(P, gx, gy, hr[s], &P.geo[4 * p]);
+      // the squeeze is the position's: grid 0's (set_geometry there)
+      P.geo[4 * p] = hr[s];
+      for (int k = 1; k < 4; ++k) P.geo[4 * p + k] = P.geo[4 * (p - np) + k];
       P.nrm[p] = 1.f;
       P.lay[p] = hl[s];
     }
@@ -697,6 +715,7 @@ void add_soft_shares(Particles& P, const float* guide, const LayerPlan& plan, in
 // level whose frame is still 4 px across.  One rule for the padding (prepare)
 // and the levels (build_levels).
 constexpr int kMaxLevel = BK_LM_MAXPART;
+static_assert(kMaxLevel < 32, "build_levels keeps a row's levels as bits of an unsigned");
 
 struct LevelRule {
   float detail;
@@ -940,13 +959,19 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
   // every particle's level, once (kNoLevel: no particle)
   constexpr unsigned char kNoLevel = 255;
   std::vector<unsigned char> plev(nall, kNoLevel);
+  // per grid row, the levels its particles have (bit v): the passes of level
+  // v below skip the rows that hold none of its particles
+  std::vector<unsigned> rowlev(nrows_all, 0);
   parallel_for(nrows_all, threads, [&](int row, int worker) {
+    unsigned bits = 0;
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
       if (P.nrm[p] != 0.f) {
         int v = lr.of(P.geo[4 * p]);
         plev[p] = (unsigned char)v;
         has_w[worker][(size_t)P.lay[p] * NL + v] = 1;
+        bits |= 1u << v;
       }
+    rowlev[row] = bits;
   });
   std::vector<unsigned char> has((size_t)P.nlayers * NL, 0);
   for (auto& h : has_w)
@@ -1016,6 +1041,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     parallel_for(nby, threads, [&](int by, int worker) {
       for (int g = 0; g < P.ngrids; ++g)
         for (int gy = by * B; gy < std::min(P.ph, by * B + B); ++gy) {
+          if (!(rowlev[(size_t)g * P.ph + gy] >> v & 1u)) continue;
           const double* trow = &thr[(size_t)(std::min(std::max(gy, fy0), fy1 - 1) / B - tby0) * tw];
           for (int gx = 0; gx < P.pw; ++gx) {
             size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
@@ -1099,7 +1125,8 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       for (auto& a : acc) a = Acc{{0, 0, 0, 0}, 0, 0, 0, 0, INFINITY, -INFINITY, 0};
       auto members = [&](auto&& f) {
         for (int g = 0; g < P.ngrids; ++g)
-          for (int y = std::max(by * B, -P.pad); y < std::min(by * B + B, P.h + P.pad); ++y)
+          for (int y = std::max(by * B, -P.pad); y < std::min(by * B + B, P.h + P.pad); ++y) {
+            if (!(rowlev[(size_t)g * P.ph + y + P.pad] >> v & 1u)) continue;
             for (int gx = 0; gx < P.pw; ++gx) {
               size_t p = (size_t)g * np + (size_t)(y + P.pad) * P.pw + gx;
               if (plev[p] != v || keep[p]) continue;
@@ -1110,6 +1137,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
                 continue;
               f(p, gx - P.pad, y);
             }
+          }
       };
       members([&](size_t p, int x, int y) {
         Acc& a = acc[(size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]]];
