@@ -1456,10 +1456,10 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
   // a colour layer guided by the beauty (in.guide) merges and keeps
   // highlights as the beauty does, so the layers still add up to it: the
-  // weights are the beauty's particles, prepared alongside (the same
-  // decisions give the same grids)
+  // weights are the beauty's particles (the same decisions give the same
+  // grids), prepared alongside or taken from the cache when it holds this
+  // guide's (GuideCache, render.h)
   std::vector<float> guide_col;
-  // the guide's particles: from the cache when it holds this guide's
   const float* gsrc = in.guide ? in.guide : in.rgba;
   const void* key[5] = {gsrc, in.z, &cam, &lens, &opt};
   const bool hit = cache && detail > 0.f && !cache->col.empty() && cache->width == in.width &&
