@@ -127,6 +127,35 @@ BK_FN int bk_chain_seek(const float* cy, int n, int j, float y) {
   return j;
 }
 
+/* One monotone chain of a convex outline (M vertices px, py, y down): from
+ * the top vertex t to the bottom one b, stepping dir (+1 or -1) around it.
+ * Writes its vertices cx, cy, the slopes dx/dy cs and each segment's
+ * integral of x over y cI (for bands that cross whole segments); returns
+ * the vertex count. */
+BK_FN int bk_chain_make(const float* px, const float* py, int M, int t, int b, int dir, float* cx, float* cy,
+                        float* cs, float* cI) {
+  int n = 0;
+  for (int i = t;; i = dir > 0 ? (i + 1 == M ? 0 : i + 1) : (i == 0 ? M - 1 : i - 1)) {
+    cx[n] = px[i];
+    cy[n] = py[i];
+    ++n;
+    if (i == b) break;
+  }
+  for (int i = 0; i + 1 < n; ++i) {
+    float h = cy[i + 1] - cy[i];
+    cs[i] = h > 0.0f ? (cx[i + 1] - cx[i]) / h : 0.0f;
+    cI[i] = h * (0.5f * (cx[i] + cx[i + 1]));
+  }
+  cs[n - 1] = 0.0f;
+  return n;
+}
+
+/* Integral over [y0, y1] of x(y) along segment j of a chain (x = cx[j] at
+ * cy[j], slope cs[j]): the height times the mean x */
+BK_FN float bk_seg_int(const float* cx, const float* cy, const float* cs, int j, float y0, float y1) {
+  return (y1 - y0) * (cx[j] + (0.5f * (y0 + y1) - cy[j]) * cs[j]);
+}
+
 /* Integral over [y0, y1] of x(y) along a monotone chain (vertices top to
  * bottom, y non-decreasing, n of them, cs the slopes dx/dy, cI[j] the
  * integral over segment j), for cy[0] <= y0 <= y1 <= cy[n - 1], where *i is
@@ -139,9 +168,8 @@ BK_FN float bk_chain_int(const float* cx, const float* cy, const float* cs, cons
                          float y0, float y1) {
   int j = *i, k = bk_chain_seek(cy, n, j, y1);
   *i = k;
-  if (k == j) return (y1 - y0) * (cx[j] + (0.5f * (y0 + y1) - cy[j]) * cs[j]);
-  float e = cy[j + 1];
-  float acc = (e - y0) * (cx[j] + (0.5f * (y0 + e) - cy[j]) * cs[j]);
+  if (k == j) return bk_seg_int(cx, cy, cs, j, y0, y1);
+  float acc = bk_seg_int(cx, cy, cs, j, y0, cy[j + 1]);
   for (int q = j + 1; q < k; ++q) acc += cI[q];
   float t = y1 - cy[k];
   return acc + t * (cx[k] + 0.5f * t * cs[k]);
@@ -325,33 +353,9 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
   }
   /* the two monotone chains from the top vertex to the bottom one */
   float ax[BK_MAX_OUTLINE + 1], ay[BK_MAX_OUTLINE + 1], bx[BK_MAX_OUTLINE + 1], by[BK_MAX_OUTLINE + 1];
-  float as[BK_MAX_OUTLINE + 1], bs[BK_MAX_OUTLINE + 1];
-  int na = 0, nb = 0;
-  for (int i = t;; i = (i + 1 == M) ? 0 : i + 1) {
-    ax[na] = px[i];
-    ay[na] = py[i];
-    ++na;
-    if (i == b) break;
-  }
-  for (int i = t;; i = (i == 0) ? M - 1 : i - 1) {
-    bx[nb] = px[i];
-    by[nb] = py[i];
-    ++nb;
-    if (i == b) break;
-  }
-  for (int i = 0; i + 1 < na; ++i) {
-    float h = ay[i + 1] - ay[i];
-    as[i] = h > 0.0f ? (ax[i + 1] - ax[i]) / h : 0.0f;
-  }
-  for (int i = 0; i + 1 < nb; ++i) {
-    float h = by[i + 1] - by[i];
-    bs[i] = h > 0.0f ? (bx[i + 1] - bx[i]) / h : 0.0f;
-  }
-  as[na - 1] = bs[nb - 1] = 0.0f;
-  /* each segment's integral, for bands that cross whole segments */
-  float sega[BK_MAX_OUTLINE + 1], segb[BK_MAX_OUTLINE + 1];
-  for (int i = 0; i + 1 < na; ++i) sega[i] = (ay[i + 1] - ay[i]) * (0.5f * (ax[i] + ax[i + 1]));
-  for (int i = 0; i + 1 < nb; ++i) segb[i] = (by[i + 1] - by[i]) * (0.5f * (bx[i] + bx[i + 1]));
+  float as[BK_MAX_OUTLINE + 1], bs[BK_MAX_OUTLINE + 1], sega[BK_MAX_OUTLINE + 1], segb[BK_MAX_OUTLINE + 1];
+  const int na = bk_chain_make(px, py, M, t, b, 1, ax, ay, as, sega);
+  const int nb = bk_chain_make(px, py, M, t, b, -1, bx, by, bs, segb);
   float ytop = py[t], ybot = py[b];
   for (int k = 0; k < K; ++k) {
     float rho = rg[BK_R_RHO + k], amp = rg[BK_R_AMP + k];
@@ -363,13 +367,11 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
     int ra = (int)bk_floor(ytop * rho + oy + 0.5f) - 1, rb = (int)bk_floor(ybot * rho + oy + 0.5f) + 1;
     if (ra < dy0) ra = dy0;
     if (rb > dy1) rb = dy1;
-    int ia = 0, ib = 0;
     /* the bands' edges in unit-outline y, clipped to the outline;
      * consecutive bands share an edge bit for bit */
     float y0 = bk_band_top(ra, 0, oy, hsub) * inv;
     y0 = y0 < ytop ? ytop : (y0 > ybot ? ybot : y0);
-    ia = bk_chain_seek(ay, na, ia, y0);
-    ib = bk_chain_seek(by, nb, ib, y0);
+    int ia = bk_chain_seek(ay, na, 0, y0), ib = bk_chain_seek(by, nb, 0, y0);
     for (int dy = ra; dy <= rb; ++dy)
       for (int sr = 0; sr < nsub; ++sr) {
         float y1 = bk_band_bottom(dy, sr, nsub, oy, hsub) * inv;

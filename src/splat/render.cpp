@@ -584,13 +584,13 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
         int k = cell_lev[ci];
         if (k < 0) continue;
         const float* a = &cell[ci * 5];
+        const double dist = (double)cs * (1 << k);  // how far the cell's surface was found
         for (int y = std::max(wy0, cy0 * cs); y <= std::min(wy1, cy0 * cs + cs - 1); ++y)
           for (int x = std::max(wx0, cx0 * cs); x <= std::min(wx1, cx0 * cs + cs - 1); ++x) {
             size_t i = (size_t)y * w + x;
             if (own[i] < 0 || own[i] >= l || hl[i] >= 0) continue;
             // too far to matter here: the background shows within the occluder's
             // blur of its edge, and the background's own blur reaches as far under it
-            double dist = (double)cs * (1 << k);
             if (dist > std::max(std::fabs((double)a[4]), (double)std::fabs(R[i])) + 8.0) continue;
             // what the pixel's own particle hides: as much as it covers (its alpha)
             float cover = std::clamp(rgba[4 * i + 3], 0.f, 1.f);
@@ -962,6 +962,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
   // per grid row, the levels its particles have (bit v): the passes of level
   // v below skip the rows that hold none of its particles
   std::vector<unsigned> rowlev(nrows_all, 0);
+  auto row_has = [&](int g, int gy, int v) { return (rowlev[(size_t)g * P.ph + gy] >> v & 1u) != 0; };
   parallel_for(nrows_all, threads, [&](int row, int worker) {
     unsigned bits = 0;
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
@@ -1041,7 +1042,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     parallel_for(nby, threads, [&](int by, int worker) {
       for (int g = 0; g < P.ngrids; ++g)
         for (int gy = by * B; gy < std::min(P.ph, by * B + B); ++gy) {
-          if (!(rowlev[(size_t)g * P.ph + gy] >> v & 1u)) continue;
+          if (!row_has(g, gy, v)) continue;
           const double* trow = &thr[(size_t)(std::min(std::max(gy, fy0), fy1 - 1) / B - tby0) * tw];
           for (int gx = 0; gx < P.pw; ++gx) {
             size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
@@ -1126,7 +1127,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       auto members = [&](auto&& f) {
         for (int g = 0; g < P.ngrids; ++g)
           for (int y = std::max(by * B, -P.pad); y < std::min(by * B + B, P.h + P.pad); ++y) {
-            if (!(rowlev[(size_t)g * P.ph + y + P.pad] >> v & 1u)) continue;
+            if (!row_has(g, y + P.pad, v)) continue;
             for (int gx = 0; gx < P.pw; ++gx) {
               size_t p = (size_t)g * np + (size_t)(y + P.pad) * P.pw + gx;
               if (plev[p] != v || keep[p]) continue;
@@ -1459,39 +1460,38 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   // weights are the beauty's particles (the same decisions give the same
   // grids), prepared alongside or taken from the cache when it holds this
   // guide's (GuideCache, render.h)
-  std::vector<float> guide_col;
-  const float* gsrc = in.guide ? in.guide : in.rgba;
-  const void* key[5] = {gsrc, in.z, &cam, &lens, &opt};
-  const bool hit = cache && detail > 0.f && !cache->col.empty() && cache->width == in.width &&
-                   cache->height == in.height && std::equal(key, key + 5, cache->key);
-  if (cache && detail > 0.f && !hit) {
-    cache->col.clear();
-    std::copy(key, key + 5, cache->key);
-    cache->width = in.width;
-    cache->height = in.height;
-    if (!in.guide) cache->col = P.col;  // the frame guides itself: these are its guide's particles
-  }
-  const std::vector<float>* gcol = &guide_col;
-  if (in.guide && detail > 0.f && hit) {
-    gcol = &cache->col;
-    ++cache->reused;
-  } else if (in.guide && detail > 0.f) {
-    FrameInput gi = in;
-    gi.rgba = in.guide;
-    gi.guide = nullptr;
-    RenderStats gst;
-    Particles G = prepare(gi, cam, lens, lr, opt.max_layers, thread_count(opt.threads), opt.fill_hidden, opt.snap_edges,
-                          opt.soft_layers, gst);
-    guide_col = std::move(G.col);
-    if (cache) {
-      cache->col = std::move(guide_col);
-      gcol = &cache->col;
+  std::vector<float> guide_col;            // prepared here when there is no cache
+  const std::vector<float>* gcol = nullptr;  // the merging's weights (null: the particles' own)
+  if (detail > 0.f) {
+    const void* key[5] = {in.guide ? in.guide : in.rgba, in.z, &cam, &lens, &opt};
+    const bool hit = cache && !cache->col.empty() && cache->width == in.width && cache->height == in.height &&
+                     std::equal(key, key + 5, cache->key);
+    if (cache && !hit) {
+      std::copy(key, key + 5, cache->key);
+      cache->width = in.width;
+      cache->height = in.height;
+      cache->col.clear();
+      if (!in.guide) cache->col = P.col;  // the frame guides itself: these are its guide's particles
+    }
+    if (in.guide) {
+      if (hit) {
+        ++cache->reused;
+      } else {
+        FrameInput gi = in;
+        gi.rgba = in.guide;
+        gi.guide = nullptr;
+        RenderStats gst;
+        Particles G = prepare(gi, cam, lens, lr, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
+                              opt.snap_edges, opt.soft_layers, gst);
+        (cache ? cache->col : guide_col) = std::move(G.col);
+      }
+      gcol = cache ? &cache->col : &guide_col;
     }
   }
-  if (!gcol->empty() && gcol->size() != P.col.size())
+  if (gcol && gcol->size() != P.col.size())
     throw Error("render: the guide's particles do not match the colour layer's (" + std::to_string(gcol->size()) +
                 " and " + std::to_string(P.col.size()) + " floats)");
-  build_levels(P, lr, thread_count(opt.threads), st, gcol->empty() ? P.col.data() : gcol->data());
+  build_levels(P, lr, thread_count(opt.threads), st, gcol ? gcol->data() : P.col.data());
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
   std::vector<float> out;
