@@ -3,13 +3,15 @@
 // CSV.  Each configuration runs in a child process so its peak RSS is its own.
 //
 //   bench_render [--width 1920] [--height 1080] [--radii 8,16,32,64]
-//                [--paths opencl,cpu] [--modes fast,span,exact] [--detail 8]
+//                [--paths opencl,cpu] [--modes fast,bands,span,exact] [--detail 8]
 //                [--reps 3] [--csv bench_render.csv] [--lens vintage|LENS.json]
 //                [--frame ramp|constant] [--layers 16]
 //
-// Modes: fast = levels of detail (--detail PX, the CLI default), span = every
-// sprite at full resolution on the span path (--detail 0), exact = every
-// sprite pixel by pixel (--exact).  Each path also runs the memory floor: a
+// Modes: fast = the CLI default (levels of detail at --detail PX, stamps for
+// the full-resolution sprites below 8 px), bands = levels of detail with every
+// sprite drawn band by band (--no-stamps), span = every sprite at full
+// resolution band by band (--detail 0 --no-stamps), exact = every sprite pixel
+// by pixel (--exact).  Each path also runs the memory floor: a
 // kernel (or loop) that reads the input once and writes the output once; the
 // table gives each render's time as a multiple of it.
 //
@@ -103,7 +105,7 @@ void set_peak(Result& r) {
 }
 
 Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, int reps, float detail, bool exact,
-                  int layers) {
+                  bool stamps, int layers) {
   Result r;
   Camera cam;
   cam.mode = Camera::Mode::Artist;
@@ -119,6 +121,7 @@ Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, in
   o.path = opencl ? RenderOptions::Path::OpenCL : RenderOptions::Path::Cpu;
   o.detail = detail;
   o.exact = exact;
+  o.stamps = stamps;
   o.max_layers = layers;
   try {
     std::vector<double> ms;
@@ -262,7 +265,7 @@ int main(int argc, char** argv) {
     else if (a == "--layers") layers = std::stoi(next());
     else {
       std::fprintf(stderr, "usage: bench_render [--width W] [--height H] [--radii 8,16] [--paths opencl,cpu] "
-                           "[--modes fast,span,exact] [--detail PX] [--layers N] [--reps N] [--csv F] [--lens PRESET] "
+                           "[--modes fast,bands,span,exact] [--detail PX] [--layers N] [--reps N] [--csv F] [--lens PRESET] "
                            "[--frame ramp|constant]\n");
       return 2;
     }
@@ -298,12 +301,12 @@ int main(int argc, char** argv) {
     for (const std::string& m : split(modes))
       for (const std::string& rs : split(radii)) {
         double rmax = std::stod(rs);
-        float d = m == "fast" ? detail : 0.f;
+        float d = m == "fast" || m == "bands" ? detail : 0.f;
         Result r;
         bool ok = in_child(
             [&] {
               Frame f = make_frame(w, h, 3.0, rmax, 1000.0, frame == "constant");
-              return run_config(f, lens, rmax, ocl, reps, d, m == "exact", layers);
+              return run_config(f, lens, rmax, ocl, reps, d, m == "exact", m == "fast", layers);
             },
             &r);
         if (!ok) {

@@ -399,6 +399,165 @@ BK_FN float bk_span_area(BK_CONST const float* L, float R, float s) {
   return acc * L[BK_L_OAREA + cls] * R * R * s;
 }
 
+/* ---------------------------------------------------------------------------
+ * Stamps (docs/renderer.md, "Stamps").  A full-resolution span-path sprite
+ * below BK_STAMP_RMAX px is drawn from cached stamps: a stamp is the
+ * sprite's single-channel difference rows (weights summing to one), made by
+ * bk_span_sprite itself at a radius node (bk_stamp_node) and a
+ * node of the squeeze vector q = (1 - s) e (a square grid of spacing
+ * 1 / BK_STAMP_IDQ).  A particle blends the stamps of the two radius nodes about
+ * its R linearly and takes its q's nearest node, then adds colour x weight
+ * over the stamp's entries: no per-band arithmetic, and neighbours with the
+ * same nodes share the stamps.  A stamp depends only on its nodes, never on
+ * which particle made it, so the result does not depend on the cache.
+ * -------------------------------------------------------------------------*/
+#define BK_STAMP_RMAX 8.0f
+/* radius nodes: every 1/64 px below 2 px, every 1/16 px above (powers of
+ * two: the keys are exact, the same on both paths) */
+#define BK_STAMP_RFINE 2.0f
+#define BK_STAMP_IDR_FINE 64.0f
+#define BK_STAMP_IDR 16.0f
+#define BK_STAMP_NFINE 128 /* BK_STAMP_RFINE * BK_STAMP_IDR_FINE */
+#define BK_STAMP_IDQ 200.0f  /* 1 / the squeeze-vector grid's spacing */
+#define BK_STAMP_H 9         /* footprint of the largest node, 8 px */
+#define BK_STAMP_ROWS (2 * BK_STAMP_H + 1)
+#define BK_STAMP_COLS (2 * BK_STAMP_H + 3) /* difference entries; centre column BK_STAMP_H + 1 */
+#define BK_STAMP_SIZE (BK_STAMP_ROWS * BK_STAMP_COLS)
+#define BK_STAMP_SLOTS 1024 /* direct-mapped; a power of two */
+#define BK_STAMP_BUILD (4 * BK_STAMP_SIZE)
+/* floats of scratch the stamps take after a stripe's difference rows */
+#define BK_STAMP_SCRATCH (BK_STAMP_BUILD + BK_STAMP_SLOTS * BK_STAMP_SIZE)
+
+/* The radius of node n (of |R|). */
+BK_FN float bk_stamp_node(int n) {
+  return n < BK_STAMP_NFINE ? (float)n * (1.0f / BK_STAMP_IDR_FINE)
+                            : BK_STAMP_RFINE + (float)(n - BK_STAMP_NFINE) * (1.0f / BK_STAMP_IDR);
+}
+
+/* The band path's choices that change with the radius (ring class, and with
+ * it the outline's points; sub-rows): a stamp blends two nodes of one class */
+BK_FN int bk_stamp_class(float aR) { return BK_RING_CLASS_OF(aR) * 8 + BK_SUBROWS_OF(aR); }
+#define BK_STAMP_NUDGE 0.000244140625f /* 2^-12 px */
+
+/* A squeeze-vector node (iqx, iqy) as the squeeze and direction it stands for. */
+BK_FN float bk_stamp_squeeze(int iqx, int iqy, float* ex, float* ey) {
+  float qx = (float)iqx * (1.0f / BK_STAMP_IDQ), qy = (float)iqy * (1.0f / BK_STAMP_IDQ);
+  float m = bk_sqrt(qx * qx + qy * qy);
+  if (!(m > 0.0f)) {
+    *ex = 1.0f;
+    *ey = 0.0f;
+    return 1.0f;
+  }
+  *ex = qx / m;
+  *ey = qy / m;
+  return m < 0.95f ? 1.0f - m : 0.05f;
+}
+
+/* Draws the stamp of radius node R and squeeze s, e into slot S (its
+ * footprint h and one row and column of zeros about it); B is
+ * BK_STAMP_BUILD floats of room. */
+BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, float ey, BK_GLOBAL float* B,
+                          BK_GLOBAL float* S) {
+  const int h = bk_footprint(R), rs = 4 * BK_STAMP_COLS;
+  for (int i = 0; i < (2 * h + 1) * rs; ++i) B[i] = 0.0f;
+  float area = bk_span_area(L, R, s);
+  float c[4] = {area > 1.0e-12f ? 1.0f / area : 0.0f, 0.0f, 0.0f, 0.0f};
+  bk_span_sprite(L, R, s, ex, ey, -h, h, B, rs, BK_STAMP_COLS - 1, (float)(BK_STAMP_H + 1), 0.0f, c);
+  /* one row and column more each side, zero: the other node of a bin reaches
+   * at most that far (bk_stamp_add reads the larger footprint of the two) */
+  const int e = h + 1 < BK_STAMP_H ? h + 1 : BK_STAMP_H;
+  const int j0 = BK_STAMP_H - h > 0 ? BK_STAMP_H - h : 0;
+  const int j1 = BK_STAMP_H + 3 + h < BK_STAMP_COLS - 1 ? BK_STAMP_H + 3 + h : BK_STAMP_COLS - 1;
+  for (int dy = -e; dy <= e; ++dy) {
+    BK_GLOBAL float* o = S + (dy + BK_STAMP_H) * BK_STAMP_COLS;
+    for (int j = j0; j <= j1; ++j) o[j] = dy >= -h && dy <= h ? B[(dy + h) * rs + 4 * j] : 0.0f;
+  }
+}
+
+/* Adds colour cc times the blend (1 - t) A + t B of two stamps over sprite
+ * rows [dy0, dy1] (D at row dy0, rows rstride apart) about column cx, h the
+ * larger footprint.  Entries left of the frame fold into its first column
+ * (a clipped span's start), entries right of its last difference entry are
+ * dropped, as bk_span_add clips. */
+BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, float t, int h, int dy0, int dy1,
+                        BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc) {
+  const bk_float4 c = bk_f4(cc[0], cc[1], cc[2], cc[3]);
+  const int off = cx - (BK_STAMP_H + 1);
+  int ja = BK_STAMP_H + 1 - h, jb = BK_STAMP_H + 2 + h;
+  if (off + jb > width) jb = width - off;
+  for (int dy = dy0; dy <= dy1; ++dy) {
+    BK_GLOBAL const float* a = A + (dy + BK_STAMP_H) * BK_STAMP_COLS;
+    BK_GLOBAL const float* b = Bs + (dy + BK_STAMP_H) * BK_STAMP_COLS;
+    BK_GLOBAL float* d = D + (dy - dy0) * rstride;
+    int j = ja;
+    if (off + j < 0) {
+      float w = 0.0f;
+      for (; j <= jb && off + j <= 0; ++j) w += a[j] + t * (b[j] - a[j]);
+      bk_st4(bk_ld4(d) + c * w, d);
+    }
+    for (; j <= jb; ++j) {
+      float w = a[j] + t * (b[j] - a[j]);
+      BK_GLOBAL float* p = d + 4 * (off + j);
+      bk_st4(bk_ld4(p) + c * w, p);
+    }
+  }
+}
+
+/* One sprite from stamps (bk_stripe: sprite rows [dy0, dy1], D at row dy0,
+ * colour cc not yet normalised).  tag[] holds each cache slot's key (-1:
+ * empty); stb is the build room, sts the slots. */
+BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, float ey, int dy0, int dy1,
+                           BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc, int* tag,
+                           BK_GLOBAL float* stb, BK_GLOBAL float* sts) {
+  /* the two radius nodes about |R| and the nearest squeeze-vector node; the
+   * keys come from differences and products that are exact or rounded the
+   * same on both paths */
+  const float a = bk_fabs(R), sg = R < 0.0f ? -1.0f : 1.0f;
+  int n;
+  float t;
+  if (a < BK_STAMP_RFINE) {
+    float f = a * BK_STAMP_IDR_FINE;
+    n = (int)bk_floor(f);
+    t = f - (float)n;
+  } else {
+    float f = (a - BK_STAMP_RFINE) * BK_STAMP_IDR;
+    int k = (int)bk_floor(f);
+    t = f - (float)k;
+    n = BK_STAMP_NFINE + k;
+  }
+  const int iqx = (int)bk_floor((1.0f - s) * ex * BK_STAMP_IDQ + 0.5f);
+  const int iqy = (int)bk_floor((1.0f - s) * ey * BK_STAMP_IDQ + 0.5f);
+  const int qkey = (iqx + 512) * 1024 + (iqy + 512);
+  /* the bin's class: its middle's */
+  const float am = 0.5f * (bk_stamp_node(n) + bk_stamp_node(n + 1));
+  const int bin = bk_stamp_class(am);
+  BK_GLOBAL const float* st[2];
+  for (int m = 0; m < 2; ++m) {
+    /* a node on a boundary of the band path's classes (rings, outline points,
+     * sub-rows: all at nodes) is drawn in the bin's class, a hair inside the
+     * bin (alt) */
+    float an = bk_stamp_node(n + m);
+    int alt = bk_stamp_class(an) != bin;
+    if (alt) an += an < am ? BK_STAMP_NUDGE : -BK_STAMP_NUDGE;
+    int key = (((n + m) * 2 + alt) * 2 + (R < 0.0f)) * 1048576 + qkey;
+    /* direct-mapped; the two nodes never share a slot (73 and 73 +- 511 are
+     * not multiples of the slot count) */
+    int slot = (int)((unsigned)((n + m) * 73 + alt * 511 + (R < 0.0f) * 257 + iqx * 31 + iqy * 17) &
+                     (unsigned)(BK_STAMP_SLOTS - 1));
+    BK_GLOBAL float* S = sts + slot * BK_STAMP_SIZE;
+    if (tag[slot] != key) {
+      float qex, qey;
+      float qs = bk_stamp_squeeze(iqx, iqy, &qex, &qey);
+      bk_stamp_build(L, sg * an, qs, qex, qey, stb, S);
+      tag[slot] = key;
+    }
+    st[m] = S;
+  }
+  const int hn = bk_footprint(bk_stamp_node(n + 1));
+  const int sy0 = dy0 > -hn ? dy0 : -hn, sy1 = dy1 < hn ? dy1 : hn;
+  if (sy0 <= sy1) bk_stamp_add(st[0], st[1], t, hn, sy0, sy1, D + (sy0 - dy0) * rstride, rstride, width, cx, cc);
+}
+
 /* Normalisation of one particle for the path it takes. */
 BK_FN float bk_particle_norm2(BK_CONST const float* L, float R, float s, float ex, float ey,
                               float span_radius) {
@@ -575,11 +734,17 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
                      BK_GLOBAL const float* nrm, BK_GLOBAL const int* lay, BK_GLOBAL const int* rowmax,
                      int pw, int ph, int pad, int ngrids, int width, int height, int nslots, int nlayers,
                      int ncoarse, BK_GLOBAL const int* lmeta, BK_GLOBAL const float* lod,
-                     BK_GLOBAL const int* lodflags, int rmax, float span_radius, int y0,
+                     BK_GLOBAL const int* lodflags, int rmax, float span_radius, int stamps, int y0,
                      int sh, BK_GLOBAL float* D, BK_GLOBAL float* out) {
-  if (y0 + sh > height) sh = height - y0;
   const int rstride = 4 * (width + 1);
   const int lstride = sh * rstride;
+  /* the stamps' room follows the full stripe's difference rows */
+  BK_GLOBAL float* stb = D + nslots * lstride;
+  BK_GLOBAL float* sts = stb + BK_STAMP_BUILD;
+  int tag[BK_STAMP_SLOTS];
+  if (stamps)
+    for (int i = 0; i < BK_STAMP_SLOTS; ++i) tag[i] = -1;
+  if (y0 + sh > height) sh = height - y0;
   for (int i = 0; i < nslots * lstride; ++i) D[i] = 0.0f;
   /* per slot, the stripe rows [slo, shi] its sprites write (the rest stay 0) */
   int slo[BK_MAX_LAYERS], shi[BK_MAX_LAYERS];
@@ -626,6 +791,10 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
         continue;
       }
       float s = geo[4 * p + 1], ex = geo[4 * p + 2], ey = geo[4 * p + 3];
+      if (stamps && bk_fabs(R) >= span_radius && bk_fabs(R) < BK_STAMP_RMAX) {
+        bk_stamp_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, cx, c, tag, stb, sts);
+        continue;
+      }
       if (bk_fabs(R) >= span_radius) {
         for (int k = 0; k < 4; ++k) c[k] *= n;
         bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, (float)cx, 0.0f, c);

@@ -38,21 +38,22 @@ __kernel void bk_stripes_lod(__constant const float* L, __global const float* co
 }
 
 /* One work-item per output stripe of `sh` rows, stripes first_stripe + id;
- * scratch holds nslots * sh * (width + 1) * 4 floats per work-item. */
+ * scratch holds nslots * sh * (width + 1) * 4 floats per work-item, and
+ * BK_STAMP_SCRATCH more with stamps. */
 __kernel void bk_stripes(__constant const float* L, __global const float* col,
                          __global const float* geo, __global const float* nrm,
                          __global const int* lay, __global const int* rowmax,
                          int pw, int ph, int pad, int ngrids, int width, int height, int nslots,
                          int nlayers, int ncoarse, __global const int* lmeta, __global const float* lod,
-                         __global const int* lodflags, int rmax, float span_radius, int sh, int first_stripe, int nstripes,
-                         __global float* scratch, __global float* out) {
+                         __global const int* lodflags, int rmax, float span_radius, int stamps, int sh,
+                         int first_stripe, int nstripes, __global float* scratch, __global float* out) {
   int id = get_global_id(0);
   if (id >= nstripes) return;
   int y0 = (first_stripe + id) * sh;
   if (y0 >= height) return;
-  __global float* D = scratch + (size_t)id * nslots * sh * 4 * (width + 1);
+  __global float* D = scratch + (size_t)id * ((size_t)nslots * sh * 4 * (width + 1) + (stamps ? BK_STAMP_SCRATCH : 0));
   bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nslots, nlayers, ncoarse, lmeta, lod, lodflags,
-            rmax, span_radius, y0, sh, D, out);
+            rmax, span_radius, stamps, y0, sh, D, out);
 }
 
 /* The memory floor of a frame (bench_render): every input pixel (colour and

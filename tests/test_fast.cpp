@@ -397,3 +397,149 @@ TEST(Precision, RowSumsLeaveNoStreakRightOfBrightLights) {
     EXPECT_LT(worst, 5e-6) << "detail " << detail;
   }
 }
+
+namespace {
+
+// One sprite drawn two ways into difference rows (W columns, the sprite's
+// centre at column cx): band by band (bk_span_sprite, the reference) and from
+// stamps (bk_stamp_sprite, cache `tag` / `slots`); returns the relative L1 of
+// their pixels and the stamped sprite's energy.
+struct StampCase { double l1, energy; };
+StampCase stamp_vs_bands(const std::vector<float>& L, float R, float s, float ex, float ey, int W, int cx,
+                         std::vector<int>& tag, std::vector<float>& slots, std::vector<float>* stamped = nullptr) {
+  const int h = bk_footprint(R), rs = 4 * (W + 1), rows = 2 * h + 1;
+  std::vector<float> A((size_t)rows * rs, 0.f), B((size_t)rows * rs, 0.f), build(BK_STAMP_BUILD);
+  float c[4] = {1.f / bk_span_area(L.data(), R, s), 0, 0, 0}, one[4] = {1, 0, 0, 0};
+  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c);
+  bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), build.data(), slots.data());
+  double d = 0, a = 0, e = 0;
+  for (int r = 0; r < rows; ++r) {
+    double pa = 0, pb = 0;
+    for (int x = 0; x < W; ++x) {
+      pa += A[(size_t)r * rs + 4 * x];
+      pb += B[(size_t)r * rs + 4 * x];
+      d += std::fabs(pa - pb);
+      a += std::fabs(pa);
+      e += pb;
+    }
+  }
+  if (stamped) *stamped = B;
+  return {d / a, e};
+}
+
+}  // namespace
+
+// Stamps (docs/renderer.md, "Stamps") against the band-by-band span path they
+// are made from, per sprite: 0.5-8 px, near and far, squeezed in every
+// direction, three lenses (a tabulated profile with 7 curved blades and a
+// cat's eye, straight hexagon blades, a round aperture), the radii on and
+// next to the band path's class boundaries (3, 6, 8 px), and sprites cut by
+// the frame's left and right edges.  Measured worst relative L1
+// 0.0075-0.0091, mean 0.0026-0.0027; bound 0.015 worst, 0.006 mean (with
+// the nearer radius node instead of the blend: 0.071-0.075 worst).  Energy:
+// the stamped sprite's weights sum to 1 where it lies inside the frame
+// (measured 2.4e-6; bound 1e-5).
+TEST(Stamps, MatchTheBandPathPerSprite) {
+  const std::string table = std::string(BOKEH_SOURCE_DIR) + "/samples/lenses/table_7blade.json";
+  for (const std::string name : {table, std::string("hexagon"), std::string("ideal")}) {
+    Lens lens = name == table ? load_lens(name) : preset(name);
+    auto L = lens.block(1920, 1080);
+    std::vector<int> tag(BK_STAMP_SLOTS, -1);
+    std::vector<float> slots((size_t)BK_STAMP_SLOTS * BK_STAMP_SIZE);
+    double worst = 0, sum = 0, worst_e = 0;
+    float worst_R = 0;
+    int n = 0;
+    const float edges[] = {2.999f, 3.0f, 5.97f, 5.999f, 6.0f, 7.96f, 7.999f, 0.5f, 0.501f, 1.99f, 2.0f};
+    for (int t = 0; t < 1500; ++t) {
+      float a = t < 11 ? edges[t] : 0.5f + 7.49f * (float)((t * 7919) % 1500) / 1500.f;
+      float R = (t % 3 == 1 ? -1.f : 1.f) * a;
+      float s = t % 4 == 0 ? 1.f : 0.65f + 0.35f * (float)((t * 31) % 97) / 97.f;
+      float ang = 0.61f * t, ex = std::cos(ang), ey = std::sin(ang);
+      if (s == 1.f) { ex = 1.f; ey = 0.f; }
+      // a third of them cut by the frame's left or right edge
+      const int W = 48, cx = t % 6 == 2 ? 2 : (t % 6 == 5 ? W - 3 : W / 2);
+      StampCase c = stamp_vs_bands(L, R, s, ex, ey, W, cx, tag, slots);
+      if (c.l1 > worst) { worst = c.l1; worst_R = R; }
+      sum += c.l1;
+      ++n;
+      if (cx == W / 2) worst_e = std::max(worst_e, std::fabs(c.energy - 1));
+    }
+    std::printf("%s: stamps vs bands, relative L1 worst %.4f (R %.3f), mean %.4f; |energy - 1| %.1e\n",
+                name == table ? "table_7blade" : name.c_str(), worst, worst_R, sum / n, worst_e);
+    EXPECT_LT(worst, 0.015) << name << " at R " << worst_R;
+    EXPECT_LT(sum / n, 0.006) << name;
+    EXPECT_LT(worst_e, 1e-5) << name;
+  }
+}
+
+// A stamp depends only on its nodes, not on which particle made it or what
+// the cache held: a sprite drawn into a cold cache and again after 3000 other
+// sprites have filled and evicted its slots is bit-identical.
+TEST(Stamps, ResultDoesNotDependOnTheCache) {
+  Lens lens = preset("cats-eye");
+  auto L = lens.block(1920, 1080);
+  std::vector<int> cold(BK_STAMP_SLOTS, -1), warm(BK_STAMP_SLOTS, -1);
+  std::vector<float> s1((size_t)BK_STAMP_SLOTS * BK_STAMP_SIZE), s2 = s1;
+  for (int t = 0; t < 3000; ++t) {
+    float R = (t % 2 ? -1.f : 1.f) * (0.5f + 7.4f * (float)((t * 37) % 1000) / 1000.f);
+    float px = (float)((t * 131) % 1920), py = (float)((t * 71) % 1080), ex, ey;
+    float s = bk_film_squeeze(L.data(), px, py, &ex, &ey);
+    stamp_vs_bands(L, R, s, ex, ey, 40, 20, warm, s2);
+  }
+  for (float R : {-7.3f, -2.2f, 0.77f, 3.3f, 5.99f}) {
+    float ex, ey, s = bk_film_squeeze(L.data(), 1700.f, 120.f, &ex, &ey);
+    std::vector<float> a, b;
+    std::fill(cold.begin(), cold.end(), -1);
+    stamp_vs_bands(L, R, s, ex, ey, 40, 20, cold, s1, &a);
+    stamp_vs_bands(L, R, s, ex, ey, 40, 20, warm, s2, &b);
+    EXPECT_EQ(0, std::memcmp(a.data(), b.data(), a.size() * sizeof(float))) << "R " << R;
+  }
+}
+
+// Whole frames with stamps against `--no-stamps`: the textured scene (a
+// receding plane through focus, a near block, HDR lights) through the cat's
+// eye lens at full resolution and at the default detail, and point lights of
+// 0.6-7.5 px near the frame's corners.  Measured relative RMS 0.0002
+// (textured) and 0.0010-0.0069 (lights, growing with the radius), energy
+// within 1e-5;
+// bounds 0.002, 0.01 and 1e-4.  Both paths agree with stamps as they do
+// without (LevelsOfDetail.CpuAndOpenCLAgreeAndRepeat, CpuVsOpenCL).
+TEST(Stamps, FramesMatchTheBandPath) {
+  Camera cam = bt::artist_camera(2.0, 100.0);
+  cam.max_radius = 60;
+  Lens l = preset("cats-eye");
+  auto run = [&](const bt::Frame& f, float detail, bool stamps) {
+    RenderOptions o;
+    o.detail = detail;
+    o.stamps = stamps;
+    o.path = RenderOptions::Path::Cpu;
+    return render_frame(f.input(), cam, l, o, nullptr);
+  };
+  auto rel_rms = [](const std::vector<float>& a, const std::vector<float>& b) {
+    double s = 0, m = 0;
+    for (size_t i = 0; i < a.size(); ++i) {
+      if (i % 4 == 3) continue;
+      s += (a[i] - b[i]) * (a[i] - b[i]);
+      m += b[i] * b[i];
+    }
+    return std::sqrt(s / m);
+  };
+  bt::Frame tex = textured(192, 144, cam);
+  for (float detail : {0.f, RenderOptions{}.detail}) {
+    auto a = run(tex, detail, true), b = run(tex, detail, false);
+    double e = rel_rms(a, b);
+    std::printf("textured, detail %g: stamps vs bands relative RMS %.4f\n", detail, e);
+    EXPECT_LT(e, 0.002) << "detail " << detail;
+    EXPECT_NEAR(channel_sum(a, 0) / channel_sum(b, 0), 1.0, 1e-4);
+  }
+  for (float R : {0.6f, 1.3f, -2.4f, 3.7f, -5.5f, 7.5f}) {
+    bt::Frame f(160, 120, (float)cam.focus, 0, 0, 0, 0);
+    const int xy[4][2] = {{12, 10}, {150, 14}, {9, 111}, {146, 108}};
+    for (auto& p : xy) f.set(p[0], p[1], 40.f, 20.f, 10.f, (float)bt::depth_for_radius(cam, R, f.w));
+    auto a = run(f, 0.f, true), b = run(f, 0.f, false);
+    double e = rel_rms(a, b);
+    std::printf("lights at R %g: stamps vs bands relative RMS %.4f\n", R, e);
+    EXPECT_LT(e, 0.01) << "R " << R;
+    EXPECT_NEAR(channel_sum(a, 0) / channel_sum(b, 0), 1.0, 1e-4) << "R " << R;
+  }
+}

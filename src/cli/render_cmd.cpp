@@ -74,6 +74,7 @@ class FrameRenderer {
     opt.max_layers = args.integer("--layers", 16);
     if (opt.max_layers < 1 || opt.max_layers > 16) throw UsageError("--layers must be in 1..16");
     opt.exact = args.has("--exact");
+    opt.stamps = !args.has("--no-stamps");
     opt.fill_hidden = !args.has("--no-fill");
     opt.snap_edges = !args.has("--no-edge-snap");
     if (args.has("--soft-layers") && args.has("--hard-layers"))
@@ -628,6 +629,7 @@ int cmd_render(int argc, char** argv) {
       {"--hard-layers", "", "", "each particle in exactly one depth layer (the default)"},
       {"--no-edge-snap", "", "", "keep depth-edge pixels (antialiased depth, highlight rims) where the depth puts them"},
       {"--detail", "", "PX", "draw a sprite at 1/2, 1/4 ... resolution where it keeps a radius of at least PX there (default 4; 0 = all at full resolution)"},
+      {"--no-stamps", "", "", "draw every sprite band by band, not the sprites below 8 px from cached stamps"},
       {"--span-radius", "", "PX", "sprites of at least this radius take the span path (default 0.5: all but points)"},
       {"--half", "", "", "write the defocused colour as half float (default: as stored; data channels keep their type)"},
       {"--float", "", "", "write the defocused colour as float even where the input has half"},

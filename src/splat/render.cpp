@@ -43,6 +43,7 @@ struct Particles {
   std::vector<float> L, col, geo, nrm;
   std::vector<int> lay, rowmax;  // lay: global layer; after build_levels, the full-resolution slot
   float span_radius = 3.f;
+  int stamps = 0;                // full-resolution sprites below BK_STAMP_RMAX from stamps
   int nslots = 1;                // layers drawn at full resolution
   std::vector<int> lmeta;        // BK_LM_SIZE ints per layer
   std::vector<Level> levels;
@@ -1277,13 +1278,13 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
   }
   double t2 = now_ms();
   st.ms_lod = t2 - t1;
-  const size_t scratch = (size_t)P.nslots * kStripe * 4 * (P.w + 1);
+  const size_t scratch = (size_t)P.nslots * kStripe * 4 * (P.w + 1) + (P.stamps ? BK_STAMP_SCRATCH : 0);
   parallel_for(nstripes, threads, [&](int si, int worker) {
     auto& D = bufs[worker];
     if (D.size() < scratch) D.resize(scratch);
     bk_stripe(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.rowmax.data(), P.pw, P.ph,
               P.pad, P.ngrids, P.w, P.h, P.nslots, P.nlayers, P.ncoarse, P.lmeta.data(), lod.data(), lodflags.data(),
-              P.rmax, P.span_radius,
+              P.rmax, P.span_radius, P.stamps,
               si * kStripe, kStripe, D.data(), out.data());
     prog.update(++done);
   });
@@ -1410,10 +1411,13 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(ks, 17, sizeof(cl_mem), blodflags.ptr());
   set_arg(ks, 18, sizeof(int), &P.rmax);
   set_arg(ks, 19, sizeof(float), &P.span_radius);
-  set_arg(ks, 20, sizeof(int), &sh);
-  set_arg(ks, 24, sizeof(cl_mem), bout.ptr());
+  set_arg(ks, 20, sizeof(int), &P.stamps);
+  set_arg(ks, 21, sizeof(int), &sh);
+  set_arg(ks, 25, sizeof(cl_mem), bout.ptr());
   ClBuffer scr;
-  run_stripes(rt, ks, nstripes, (size_t)P.nslots * kStripe * 4 * (P.w + 1) * 4, 21, scr, 23, prog, done);
+  run_stripes(rt, ks, nstripes,
+              ((size_t)P.nslots * kStripe * 4 * (P.w + 1) + (P.stamps ? BK_STAMP_SCRATCH : 0)) * 4, 22, scr, 24,
+              prog, done);
   prog.finish();
   BK_CL(clEnqueueReadBuffer(rt.queue(), bout.get(), CL_TRUE, 0, n * 16, out.data(), 0, nullptr, nullptr));
   st.ms_gather = now_ms() - t1;
@@ -1455,6 +1459,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   Particles P = prepare(in, cam, lens, lr, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
                         opt.snap_edges, opt.soft_layers, st);
   P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
+  P.stamps = opt.stamps && !opt.exact;
   // a colour layer guided by the beauty (in.guide) merges and keeps
   // highlights as the beauty does, so the layers still add up to it: the
   // weights are the beauty's particles (the same decisions give the same

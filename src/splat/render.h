@@ -51,6 +51,10 @@ struct RenderOptions {
   // evaluated pixel by pixel (O(R^2)).
   float span_radius = 0.5f;
   bool exact = false;
+  // Full-resolution span-path sprites below BK_STAMP_RMAX (8 px) are drawn
+  // from cached stamps at radius and squeeze nodes (docs/renderer.md,
+  // "Stamps"); false draws each one band by band.
+  bool stamps = true;
   // Levels of detail (docs/renderer.md): a sprite of radius at least
   // 2^v * detail px (v >= 1) is drawn at 1/2^v resolution (merged particles,
   // bilinear read-back), so it keeps a radius of `detail` to 2 * detail
