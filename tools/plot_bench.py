@@ -35,16 +35,17 @@ def detail_of(rows, path, mode):
 
 
 def panel(ax, rows, title, reference, extra=()):
-    styles = {("opencl", "fast"): ("C0", "-"), ("opencl", "span"): ("C0", ":"),
-              ("cpu", "fast"): ("C1", "-"), ("cpu", "span"): ("C1", ":"),
+    styles = {("opencl", "fast"): ("C0", "-"), ("opencl", "bands"): ("C0", "--"), ("opencl", "span"): ("C0", ":"),
+              ("cpu", "fast"): ("C1", "-"), ("cpu", "bands"): ("C1", "--"), ("cpu", "span"): ("C1", ":"),
               ("opencl", "exact"): ("C0", "-."), ("cpu", "exact"): ("C1", "-.")}
     for (path, mode), (col, ls) in styles.items():
         pts = sorted((float(r["r_max"]), float(r["median_ms"])) for r in rows
                      if r["path"] == path and r["mode"] == mode)
         if not pts:
             continue
-        label = f"{path} {mode}" + (f" (--detail {detail_of(rows, path, mode)}, default)" if mode == "fast"
-                                    else " (--detail 0)" if mode == "span" else "")
+        label = f"{path} {mode}" + (f" (--detail {detail_of(rows, path, mode)}, stamps, default)" if mode == "fast"
+                                    else f" (--detail {detail_of(rows, path, mode)} --no-stamps)" if mode == "bands"
+                                    else " (--detail 0 --no-stamps)" if mode == "span" else "")
         ax.plot([p[0] for p in pts], [p[1] for p in pts], ls, color=col, marker="o", label=label)
     for more, mk in zip(extra, ("x", "+", "1", "2")):
         for path, col in (("opencl", "C0"), ("cpu", "C1")):
