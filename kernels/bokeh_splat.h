@@ -623,6 +623,26 @@ BK_FN void bk_norm_run(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_G
 #define BK_LP_SIZE 5
 #define BK_LM_SIZE (BK_LM_PART + BK_LM_MAXPART * BK_LP_SIZE)
 
+/* Rows [r0, r1] of a slot's difference rows (rstride floats apart) are about
+ * to be written: the slot's written range [*lo, *hi] (empty: lo > hi) grows
+ * to cover them, and the rows it gains are zeroed first. */
+BK_FN void bk_rows_claim(BK_GLOBAL float* D, int rstride, int r0, int r1, int* lo, int* hi) {
+  if (*lo > *hi) {
+    for (int i = r0 * rstride; i < (r1 + 1) * rstride; ++i) D[i] = 0.0f;
+    *lo = r0;
+    *hi = r1;
+    return;
+  }
+  if (r0 < *lo) {
+    for (int i = r0 * rstride; i < *lo * rstride; ++i) D[i] = 0.0f;
+    *lo = r0;
+  }
+  if (r1 > *hi) {
+    for (int i = (*hi + 1) * rstride; i < (r1 + 1) * rstride; ++i) D[i] = 0.0f;
+    *hi = r1;
+  }
+}
+
 /* A coarse part's read-back for one full-resolution row y (m: its record):
  * the two level rows it interpolates (offsets into lod) and the weight of
  * the lower one; returns 0 when both rows are empty (nothing to fetch). */
@@ -673,7 +693,12 @@ BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK
   if (y0 + sh > height) sh = height - y0;
   const int rstride = 4 * (width + 1);
   const int lstride = sh * rstride;
-  for (int i = 0; i < nslots * lstride; ++i) D[i] = 0.0f;
+  /* per slot, the rows its sprites write, zeroed as they are claimed */
+  int slo[BK_MAX_LAYERS], shi[BK_MAX_LAYERS];
+  for (int l = 0; l < nslots; ++l) {
+    slo[l] = sh;
+    shi[l] = -1;
+  }
   int r0 = y0 - rmax - roff, r1 = y0 + sh - 1 + rmax - roff;
   if (r0 < 0) r0 = 0;
   if (r1 > nrows - 1) r1 = nrows - 1;
@@ -691,6 +716,8 @@ BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK
       float cx = pos[2 * p];
       if (cx + (float)h < 0.0f || cx - (float)h > (float)(width - 1)) continue;
       BK_GLOBAL float* Dl = D + lay[p] * lstride + (r + roff + dy0 - y0) * rstride;
+      bk_rows_claim(D + lay[p] * lstride, rstride, r + roff + dy0 - y0, r + roff + dy1 - y0, &slo[lay[p]],
+                    &shi[lay[p]]);
       float c[4] = {col[4 * p] * n, col[4 * p + 1] * n, col[4 * p + 2] * n, col[4 * p + 3] * n};
       bk_span_sprite(L, R, geo[4 * p + 1], geo[4 * p + 2], geo[4 * p + 3], dy0, dy1, Dl, rstride, width, cx,
                      pos[2 * p + 1], c);
@@ -700,6 +727,11 @@ BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK
     for (int rr = 0; rr < sh; ++rr) {
       BK_GLOBAL const float* d = D + l * lstride + rr * rstride;
       BK_GLOBAL float* o = out + 4 * ((size_t)l * width * height + (size_t)(y0 + rr) * width);
+      if (rr < slo[l] || rr > shi[l]) { /* no sprite reached the row */
+        for (int x = 0; x < 4 * width; ++x) o[x] = 0.0f;
+        flags[l * height + y0 + rr] = 0;
+        continue;
+      }
       float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, a3 = 0.0f;
       int any = 0;
       for (int x = 0; x < width; ++x) {
@@ -745,8 +777,8 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   if (stamps)
     for (int i = 0; i < BK_STAMP_SLOTS; ++i) tag[i] = -1;
   if (y0 + sh > height) sh = height - y0;
-  for (int i = 0; i < nslots * lstride; ++i) D[i] = 0.0f;
-  /* per slot, the stripe rows [slo, shi] its sprites write (the rest stay 0) */
+  /* per slot, the stripe rows [slo, shi] its sprites write, zeroed as the
+   * range grows (bk_rows_claim); the rest are never read */
   int slo[BK_MAX_LAYERS], shi[BK_MAX_LAYERS];
   for (int l = 0; l < nslots; ++l) {
     slo[l] = sh;
@@ -776,8 +808,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       BK_GLOBAL float* Dl = D + lay[p] * lstride + (gy + dy0 - pad - y0) * rstride;
       {
         int l = lay[p], r0 = gy + dy0 - pad - y0, r1 = gy + dy1 - pad - y0;
-        slo[l] = r0 < slo[l] ? r0 : slo[l];
-        shi[l] = r1 > shi[l] ? r1 : shi[l];
+        bk_rows_claim(D + l * lstride, rstride, r0, r1, &slo[l], &shi[l]);
       }
       float c[4] = {col[4 * p], col[4 * p + 1], col[4 * p + 2], col[4 * p + 3]};
       if (n < 0.0f) { /* a point: its own pixel */
