@@ -87,7 +87,9 @@ BK_FN void bk_composite(const float* acc, int nlayers, float* out) {
  *           (Lens block BK_L_OUT / BK_L_R*); each ring, integrated exactly
  *           over each pixel row, gives the row one span whose two ends get
  *           fractional coverage, four writes per span.  Cost O(R * rings)
- *           instead of O(R^2); normalisation O(1) (bk_span_area).
+ *           instead of O(R^2); normalisation O(1) (bk_span_area).  Below
+ *           BK_STAMP_RMAX at full resolution the spans come from cached
+ *           stamps of them ("Stamps" below).
  * -------------------------------------------------------------------------*/
 
 /* Adds value v over the continuous span [a, b] of a difference row (pixel i
@@ -427,6 +429,13 @@ BK_FN float bk_span_area(BK_CONST const float* L, float R, float s) {
 #define BK_STAMP_BUILD (4 * BK_STAMP_SIZE)
 /* floats of scratch the stamps take after a stripe's difference rows */
 #define BK_STAMP_SCRATCH (BK_STAMP_BUILD + BK_STAMP_SLOTS * BK_STAMP_SIZE)
+
+/* Floats of scratch one stripe of sh rows takes (bk_stripe, bk_stripe_lod):
+ * nslots layers of difference rows, then the stamps' room when drawn with
+ * stamps.  The kernels and the C++ path size and place it with this. */
+BK_FN size_t bk_stripe_scratch(int nslots, int sh, int width, int stamps) {
+  return (size_t)nslots * sh * 4 * (width + 1) + (stamps ? (size_t)BK_STAMP_SCRATCH : 0);
+}
 
 /* The radius of node n (of |R|). */
 BK_FN float bk_stamp_node(int n) {

@@ -20,7 +20,7 @@ __kernel void bk_norm_lod(__constant const float* L, __global const float* geo, 
 }
 
 /* One work-item per stripe of a coarse level, stripes first_stripe + id;
- * scratch holds nslots * sh * 4 * (width + 1) floats per work-item; the
+ * scratch holds bk_stripe_scratch floats per work-item (no stamps); the
  * level's layer images start at out + obase. */
 __kernel void bk_stripes_lod(__constant const float* L, __global const float* col, __global const float* geo,
                              __global const float* pos, __global const float* nrm, __global const int* lay,
@@ -32,14 +32,13 @@ __kernel void bk_stripes_lod(__constant const float* L, __global const float* co
   if (id >= nstripes) return;
   int y0 = (first_stripe + id) * sh;
   if (y0 >= height) return;
-  __global float* D = scratch + (size_t)id * nslots * sh * 4 * (width + 1);
+  __global float* D = scratch + id * bk_stripe_scratch(nslots, sh, width, 0);
   bk_stripe_lod(L, col, geo, pos, nrm, lay, rowstart, rowmax, nrows, roff, width, height, nslots, rmax, scale,
                 y0, sh, D, out + obase, flags + fbase);
 }
 
 /* One work-item per output stripe of `sh` rows, stripes first_stripe + id;
- * scratch holds nslots * sh * (width + 1) * 4 floats per work-item, and
- * BK_STAMP_SCRATCH more with stamps. */
+ * scratch holds bk_stripe_scratch floats per work-item. */
 __kernel void bk_stripes(__constant const float* L, __global const float* col,
                          __global const float* geo, __global const float* nrm,
                          __global const int* lay, __global const int* rowmax,
@@ -51,7 +50,7 @@ __kernel void bk_stripes(__constant const float* L, __global const float* col,
   if (id >= nstripes) return;
   int y0 = (first_stripe + id) * sh;
   if (y0 >= height) return;
-  __global float* D = scratch + (size_t)id * ((size_t)nslots * sh * 4 * (width + 1) + (stamps ? BK_STAMP_SCRATCH : 0));
+  __global float* D = scratch + id * bk_stripe_scratch(nslots, sh, width, stamps);
   bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nslots, nlayers, ncoarse, lmeta, lod, lodflags,
             rmax, span_radius, stamps, y0, sh, D, out);
 }

@@ -478,9 +478,6 @@ void write_window(const std::string& path, int x0, int y0, int w, int h, int fw,
 }
 }  // namespace
 
-// The display window is 64x48; the overscan input adds 12 px on every side
-// (the largest sprite reaches 8 px).  Its display region matches a render of a
-// much larger window; the same input cropped to the display window does not.
 // The guide's particles prepared once (GuideCache) give every guided colour
 // layer the same pixels as preparing them per layer: the beauty's render fills
 // the cache, each layer's render takes it; another guide refills it.
@@ -534,6 +531,9 @@ TEST(Aov, GuideCacheRendersTheSameLayers) {
   EXPECT_EQ(cache.reused, 2);
 }
 
+// The display window is 64x48; the overscan input adds 12 px on every side
+// (the largest sprite reaches 8 px).  Its display region matches a render of a
+// much larger window; the same input cropped to the display window does not.
 TEST(Overscan, EdgeMatchesLargerWindowAndBeatsCroppedInput) {
   const int FW = 64, FH = 48, OS = 12, BIG = 40;
   std::string d = dir("overscan");

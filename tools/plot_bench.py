@@ -81,7 +81,7 @@ def main():
     c, r = load(const_csv), load(ramp_csv)
     extra = [load(p) for p in sys.argv[4:]]
     cpu = c[0]["cpu"] if c else ""
-    fig, axes = plt.subplots(1, 2, figsize=(15, 5), gridspec_kw={"width_ratios": [1, 1]})
+    fig, axes = plt.subplots(1, 2, figsize=(15, 5))
     panel(axes[0], c, "every pixel blurred by R, round aperture, flat profile", True)
     panel(axes[1], r, "receding textured ground (radii -R/2 .. R), full lens model:\n"
                       "tabulated profile, 7 curved blades, cat's eye 0.35", False, extra)

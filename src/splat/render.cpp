@@ -1265,7 +1265,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
   std::atomic<int> done{0};
   std::vector<std::vector<float>> bufs(threads);
   for (const Level& Lv : P.levels) {
-    const size_t scratch = (size_t)Lv.nslots * kStripe * 4 * (Lv.lw + 1);
+    const size_t scratch = bk_stripe_scratch(Lv.nslots, kStripe, Lv.lw, 0);
     float scale = 1.f / (float)(1 << (2 * Lv.v));
     parallel_for((Lv.lh + kStripe - 1) / kStripe, threads, [&](int si, int worker) {
       auto& D = bufs[worker];
@@ -1278,7 +1278,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
   }
   double t2 = now_ms();
   st.ms_lod = t2 - t1;
-  const size_t scratch = (size_t)P.nslots * kStripe * 4 * (P.w + 1) + (P.stamps ? BK_STAMP_SCRATCH : 0);
+  const size_t scratch = bk_stripe_scratch(P.nslots, kStripe, P.w, P.stamps);
   parallel_for(nstripes, threads, [&](int si, int worker) {
     auto& D = bufs[worker];
     if (D.size() < scratch) D.resize(scratch);
@@ -1392,8 +1392,8 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
     set_arg(kl, 21, sizeof(cl_mem), blodflags.ptr());
     set_arg(kl, 22, sizeof(int), &fbase);
     ClBuffer scr;
-    run_stripes(rt, kl, (Lv.lh + kStripe - 1) / kStripe, (size_t)Lv.nslots * kStripe * 4 * (Lv.lw + 1) * 4, 16, scr,
-                18, prog, done);
+    run_stripes(rt, kl, (Lv.lh + kStripe - 1) / kStripe, bk_stripe_scratch(Lv.nslots, kStripe, Lv.lw, 0) * 4, 16,
+                scr, 18, prog, done);
   }
   double t2 = now_ms();
   st.ms_lod = t2 - t1;
@@ -1415,9 +1415,7 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(ks, 21, sizeof(int), &sh);
   set_arg(ks, 25, sizeof(cl_mem), bout.ptr());
   ClBuffer scr;
-  run_stripes(rt, ks, nstripes,
-              ((size_t)P.nslots * kStripe * 4 * (P.w + 1) + (P.stamps ? BK_STAMP_SCRATCH : 0)) * 4, 22, scr, 24,
-              prog, done);
+  run_stripes(rt, ks, nstripes, bk_stripe_scratch(P.nslots, kStripe, P.w, P.stamps) * 4, 22, scr, 24, prog, done);
   prog.finish();
   BK_CL(clEnqueueReadBuffer(rt.queue(), bout.get(), CL_TRUE, 0, n * 16, out.data(), 0, nullptr, nullptr));
   st.ms_gather = now_ms() - t1;
