@@ -52,21 +52,42 @@ struct Particles {
   size_t lod_rows = 0;           // row flags of the coarse layers
 };
 
-// Reserves room for n elements of v, untouched, in memory the kernel may back
-// with 2 MB pages: the frame-sized buffers then take 512x fewer page faults
-// (tens of ms a 1080p frame; transparent huge pages in "madvise" mode).
+// Asks the kernel to back [p, p + bytes) with 2 MB pages where it can: the
+// frame-sized buffers then take 512x fewer page faults (tens of ms a 1080p
+// frame; transparent huge pages in "madvise" mode).
+void advise_huge(void* p, size_t bytes) {
+#ifdef __linux__
+  const uintptr_t huge = (uintptr_t)2 << 20;
+  uintptr_t a = ((uintptr_t)p + huge - 1) & ~(huge - 1);
+  uintptr_t e = ((uintptr_t)p + bytes) & ~(huge - 1);
+  if (e > a) madvise((void*)a, e - a, MADV_HUGEPAGE);
+#else
+  (void)p;
+  (void)bytes;
+#endif
+}
+
+// Reserves room for n elements of v, untouched, in such memory.
 template <class T>
 void reserve_huge(std::vector<T>& v, size_t n) {
   if (v.capacity() >= n) return;
   std::vector<T>().swap(v);
   v.reserve(n);
-#ifdef __linux__
-  const uintptr_t huge = (uintptr_t)2 << 20;
-  uintptr_t a = ((uintptr_t)v.data() + huge - 1) & ~(huge - 1);
-  uintptr_t e = (uintptr_t)(v.data() + n) & ~(huge - 1);
-  if (e > a) madvise((void*)a, e - a, MADV_HUGEPAGE);
-#endif
+  advise_huge(v.data(), n * sizeof(T));
 }
+
+// Frame-sized scratch of a trivial type, left uninitialised (a std::vector
+// would zero it on one thread first): its user fills it in parallel.
+template <class T>
+class Scratch {
+ public:
+  explicit Scratch(size_t n) : p_(new T[n]) { advise_huge(p_.get(), n * sizeof(T)); }
+  T& operator[](size_t i) { return p_[i]; }
+  const T& operator[](size_t i) const { return p_[i]; }
+
+ private:
+  std::unique_ptr<T[]> p_;
+};
 
 int thread_count(int requested) {
   int n = requested > 0 ? requested : (int)std::thread::hardware_concurrency();
@@ -422,42 +443,57 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
                            const EdgeSplit& es, RenderStats& st) {
   const int w = P.w, h = P.h, cs = 4;
   const int cw = (w + cs - 1) / cs, chh = (h + cs - 1) / cs;
-  std::vector<int> own;
-  reserve_huge(own, (size_t)w * h);
-  own.resize((size_t)w * h);
-  parallel_for(h, threads, [&](int y, int) {
-    for (int i = y * w; i < (y + 1) * w; ++i) own[i] = valid[i] ? plan.layer_of(R[i]) : -1;
-  });
-  // each layer's bounding box (pixels) and largest |R|: the fill of layer l
-  // reads and writes nothing farther from its box than its search can reach
+  Scratch<int> own((size_t)w * h);
+  // each pixel's own layer, and each layer's bounding box (pixels) and
+  // largest |R|: the fill of layer l reads and writes nothing farther from its
+  // box than its search can reach (per row, then merged: min and max)
   const int L = P.nlayers;
+  struct RowBox {
+    int x0[BK_MAX_LAYERS], x1[BK_MAX_LAYERS];
+    float maxR[BK_MAX_LAYERS];
+  };
+  std::vector<RowBox> rowbox(h);
+  parallel_for(h, threads, [&](int y, int) {
+    RowBox b;  // on the stack: rows that share a cache line are not written per pixel
+    for (int l = 0; l < L; ++l) { b.x0[l] = w; b.x1[l] = -1; b.maxR[l] = 0.f; }
+    for (int x = 0; x < w; ++x) {
+      const size_t i = (size_t)y * w + x;
+      const int l = valid[i] ? plan.layer_of(R[i]) : -1;
+      own[i] = l;
+      if (l < 0) continue;
+      b.x0[l] = std::min(b.x0[l], x);
+      b.x1[l] = std::max(b.x1[l], x);
+      b.maxR[l] = std::max(b.maxR[l], std::fabs(R[i]));
+    }
+    rowbox[y] = b;
+  });
   std::vector<int> bx0(L, w), bx1(L, -1), by0(L, h), by1(L, -1);
   std::vector<float> lmaxR(L, 0.f);
   for (int y = 0; y < h; ++y)
-    for (int x = 0; x < w; ++x) {
-      int l = own[(size_t)y * w + x];
-      if (l < 0) continue;
-      bx0[l] = std::min(bx0[l], x); bx1[l] = std::max(bx1[l], x);
+    for (int l = 0; l < L; ++l) {
+      const RowBox& b = rowbox[y];
+      if (b.x1[l] < 0) continue;
+      bx0[l] = std::min(bx0[l], b.x0[l]); bx1[l] = std::max(bx1[l], b.x1[l]);
       by0[l] = std::min(by0[l], y); by1[l] = std::max(by1[l], y);
-      lmaxR[l] = std::max(lmaxR[l], std::fabs(R[(size_t)y * w + x]));
+      lmaxR[l] = std::max(lmaxR[l], b.maxR[l]);
     }
   // hidden particle per pixel: colour, R, layer (-1 none)
-  std::vector<float> hc, hr;
-  std::vector<int> hl;
-  reserve_huge(hc, (size_t)w * h * 4);
-  reserve_huge(hr, (size_t)w * h);
-  reserve_huge(hl, (size_t)w * h);
-  hc.assign((size_t)w * h * 4, 0.f);
-  hr.assign((size_t)w * h, 0.f);
-  hl.assign((size_t)w * h, -1);
-  long count = 0;
-  // the far parts of split edge pixels take the second grid first
-  for (size_t i = 0; i < es.on.size(); ++i)
-    if (es.on[i]) {
-      for (int k = 0; k < 4; ++k) hc[4 * i + k] = es.sec[4 * i + k];
-      hr[i] = es.secR[i];
-      hl[i] = plan.layer_of(es.secR[i]);
-    }
+  // (the far parts of split edge pixels take the second grid first)
+  Scratch<float> hc((size_t)w * h * 4), hr((size_t)w * h);
+  Scratch<int> hl((size_t)w * h);
+  const bool splits = !es.on.empty();
+  parallel_for(h, threads, [&](int y, int) {
+    for (size_t i = (size_t)y * w; i < (size_t)(y + 1) * w; ++i)
+      if (splits && es.on[i]) {
+        for (int k = 0; k < 4; ++k) hc[4 * i + k] = es.sec[4 * i + k];
+        hr[i] = es.secR[i];
+        hl[i] = plan.layer_of(es.secR[i]);
+      } else {
+        for (int k = 0; k < 4; ++k) hc[4 * i + k] = 0.f;
+        hr[i] = 0.f;
+        hl[i] = -1;
+      }
+  });
   // per 4x4 cell, the nearest layer among its pixels that nothing hides yet
   // (own layer, no hidden particle; INT_MAX: none): layer l's fill has work
   // in a cell exactly where this is below l
@@ -500,6 +536,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     std::vector<unsigned char> any_w(threads, 0);
     parallel_for(by1[l] / cs - by0[l] / cs + 1, threads, [&](int cr, int worker) {
       const int cyr = by0[l] / cs + cr;
+      bool found = false;
       for (int y = std::max(by0[l], cyr * cs); y <= std::min(by1[l], cyr * cs + cs - 1); ++y)
         for (int x = bx0[l]; x <= bx1[l]; ++x) {
           size_t i = (size_t)y * w + x;
@@ -517,8 +554,9 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
           b[3] += rgba[4 * i + 3];
           b[4] += R[i];
           b[5] += 1.f;
-          any_w[worker] = 1;
+          found = true;
         }
+      if (found) any_w[worker] = 1;
     });
     for (unsigned char a : any_w) any |= a != 0;
     if (!any || !need) continue;
@@ -604,11 +642,21 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       }
     });
   }
-  long split = 0;
-  for (int i = 0; i < w * h; ++i) {
-    bool sp = i < (int)es.on.size() && es.on[i];
-    count += hl[i] >= 0 && !sp;
-    split += sp;
+  std::vector<long> row_count(h, 0), row_split(h, 0);
+  parallel_for(h, threads, [&](int y, int) {
+    long c = 0, sc = 0;
+    for (size_t i = (size_t)y * w; i < (size_t)(y + 1) * w; ++i) {
+      const bool sp = splits && es.on[i];
+      c += hl[i] >= 0 && !sp;
+      sc += sp;
+    }
+    row_count[y] = c;
+    row_split[y] = sc;
+  });
+  long count = 0, split = 0;
+  for (int y = 0; y < h; ++y) {
+    count += row_count[y];
+    split += row_split[y];
   }
   st.hidden = count;
   if (count == 0 && split == 0) return;
@@ -763,24 +811,28 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   P.L[BK_L_CY] = 0.5f * in.full_height - in.offset_y;
   std::vector<float> R(n);
   std::vector<unsigned char> valid(n);
-  for (size_t p = 0; p < n; ++p) {
-    const float* c = in.rgba + 4 * p;
-    bool ok = std::isfinite(c[0]) && std::isfinite(c[1]) && std::isfinite(c[2]) && std::isfinite(c[3]);
-    valid[p] = ok;
-    if (!ok) ++st.invalid_color;
-  }
   std::vector<double> row_max(P.h, 0.0);
-  std::vector<long> row_clamped(P.h, 0);
+  std::vector<long> row_clamped(P.h, 0), row_invalid(P.h, 0);
   parallel_for(P.h, threads, [&](int y, int) {
+    long invalid = 0, clamped = 0;
+    double rmax = 0.0;
     for (int x = 0; x < P.w; ++x) {
       size_t p = (size_t)y * P.w + x;
+      const float* c = in.rgba + 4 * p;
+      const bool ok = std::isfinite(c[0]) && std::isfinite(c[1]) && std::isfinite(c[2]) && std::isfinite(c[3]);
+      valid[p] = ok;
+      invalid += !ok;
       double r = cam.radius_px(in.z[p], in.full_width);
-      if (std::fabs(r) >= cam.max_radius) ++row_clamped[y];
+      clamped += std::fabs(r) >= cam.max_radius;
       R[p] = (float)r;
-      if (valid[p]) row_max[y] = std::max(row_max[y], std::fabs(r));
+      if (ok) rmax = std::max(rmax, std::fabs(r));
     }
+    row_invalid[y] = invalid;
+    row_clamped[y] = clamped;
+    row_max[y] = rmax;
   });
   for (int y = 0; y < P.h; ++y) {
+    st.invalid_color += row_invalid[y];
     st.clamped += row_clamped[y];
     st.max_radius = std::max(st.max_radius, row_max[y]);
   }
@@ -979,29 +1031,60 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
   for (auto& h : has_w)
     for (size_t i = 0; i < has.size(); ++i) has[i] |= h[i];
   std::vector<unsigned char> has_hi(P.nlayers, 0);
+  // block energies (all layers and grids, blocks of 2^v px of the padded
+  // grid, the frame's own pixels only: the padding repeats the edge pixels,
+  // so a light on the border would look as long as the padding is wide): the
+  // first level used sums its particles, each coarser level the 2 x 2 blocks
+  // of the one before
+  const int fx0 = P.pad, fx1 = P.pad + P.w, fy0 = P.pad, fy1 = P.pad + P.h;  // the frame, grid coordinates
+  std::vector<double> E;  // block energies of level ev, ebw x ebh blocks
+  int ev = 0, ebw = 0, ebh = 0;
+  // per level, each block's threshold (the blocks inside the frame: a
+  // padding particle is judged where the edge pixel it repeats lies)
+  struct Thresholds {
+    int bx0 = 0, by0 = 0, w = 0;
+    std::vector<double> t;
+  };
+  std::vector<Thresholds> thr(vmax + 1);
   for (int v = 1; v <= vmax; ++v) {
     bool any = false;
     for (int l = 0; l < P.nlayers; ++l) any |= has[(size_t)l * NL + v] != 0;
     if (!any) continue;
     const int B = 1 << v;
     const int nbx = (P.pw + B - 1) / B, nby = (P.ph + B - 1) / B;
-    // block energies (all layers and grids, blocks of the padded grid, the
-    // frame's own pixels only: the padding repeats the edge pixels, so a
-    // light on the border would look as long as the padding is wide) and
-    // their summed-area table: S[(by + 1) (nbx + 1) + bx + 1] = sum over
-    // blocks <= (bx, by)
+    if (ev == 0) {
+      E.assign((size_t)nbx * nby, 0.0);
+      parallel_for(nby, threads, [&](int by, int) {
+        double* row = &E[(size_t)by * nbx];
+        for (int g = 0; g < P.ngrids; ++g)
+          for (int gy = std::max(fy0, by * B); gy < std::min(fy1, by * B + B); ++gy)
+            for (int gx = fx0; gx < fx1; ++gx) {
+              size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
+              if (P.nrm[p] != 0.f) row[gx / B] += particle_energy(&weight_col[4 * p]);
+            }
+      });
+    } else {
+      for (; ev < v; ++ev) {
+        const int w2 = (ebw + 1) / 2, h2 = (ebh + 1) / 2;
+        std::vector<double> E2((size_t)w2 * h2, 0.0);
+        for (int y = 0; y < ebh; ++y)
+          for (int x = 0; x < ebw; ++x) E2[(size_t)(y / 2) * w2 + x / 2] += E[(size_t)y * ebw + x];
+        E.swap(E2);
+        ebw = w2;
+        ebh = h2;
+      }
+    }
+    ev = v;
+    ebw = nbx;
+    ebh = nby;
+    // their summed-area table: S[(by + 1) (nbx + 1) + bx + 1] = sum over blocks <= (bx, by)
     const size_t sw = (size_t)nbx + 1;
-    const int fx0 = P.pad, fx1 = P.pad + P.w, fy0 = P.pad, fy1 = P.pad + P.h;  // the frame, grid coordinates
     std::vector<double> S(sw * (nby + 1), 0.0);
     parallel_for(nby, threads, [&](int by, int) {
       double* row = &S[(by + 1) * sw + 1];
-      for (int g = 0; g < P.ngrids; ++g)
-        for (int gy = std::max(fy0, by * B); gy < std::min(fy1, by * B + B); ++gy)
-          for (int gx = fx0; gx < fx1; ++gx) {
-            size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
-            if (P.nrm[p] != 0.f) row[gx / B] += particle_energy(&weight_col[4 * p]);
-          }
-      for (int bx = 1; bx < nbx; ++bx) row[bx] += row[bx - 1];
+      const double* e = &E[(size_t)by * nbx];
+      row[0] = e[0];
+      for (int bx = 1; bx < nbx; ++bx) row[bx] = row[bx - 1] + e[bx];
     });
     for (int by = 1; by <= nby; ++by)
       for (size_t bx = 1; bx < sw; ++bx) S[by * sw + bx] += S[(by - 1) * sw + bx];
@@ -1014,7 +1097,6 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     // has a soft rim of its own: it reaches into the near surroundings and
     // merges.)
     const int Wi = 2, Wo = Wi + 2, Wb = std::max(Wo, (int)std::ceil(lr.detail));
-    std::vector<std::vector<unsigned char>> hi_rows(threads, std::vector<unsigned char>(P.nlayers, 0));
     // energy and pixel positions (inside the frame) of the blocks [xa, xb] x [ya, yb]
     auto box = [&](int xa, int xb, int ya, int yb) {
       xa = std::max(0, xa); ya = std::max(0, ya); xb = std::min(nbx - 1, xb); yb = std::min(nby - 1, yb);
@@ -1024,38 +1106,42 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       int w = std::min(fx1, (xb + 1) * B) - std::max(fx0, xa * B), h = std::min(fy1, (yb + 1) * B) - std::max(fy0, ya * B);
       return (double)std::max(0, w) * (double)std::max(0, h);
     };
-    // the test depends on a particle only through its energy and its block:
-    // each block's threshold, once (the blocks inside the frame: a padding
-    // particle is judged where the edge pixel it repeats lies)
-    const int tbx0 = fx0 / B, tbx1 = (fx1 - 1) / B, tby0 = fy0 / B, tby1 = (fy1 - 1) / B;
-    const int tw = tbx1 - tbx0 + 1;
-    std::vector<double> thr((size_t)tw * (tby1 - tby0 + 1));
-    parallel_for(tby1 - tby0 + 1, threads, [&](int r, int) {
-      const int cy = tby0 + r;
-      for (int bx = tbx0; bx <= tbx1; ++bx) {
+    // the test depends on a particle only through its energy and its block
+    Thresholds& T = thr[v];
+    T.bx0 = fx0 / B;
+    T.by0 = fy0 / B;
+    T.w = (fx1 - 1) / B - T.bx0 + 1;
+    const int th = (fy1 - 1) / B - T.by0 + 1;
+    T.t.resize((size_t)T.w * th);
+    parallel_for(th, threads, [&](int r, int) {
+      const int cy = T.by0 + r;
+      for (int bx = T.bx0; bx < T.bx0 + T.w; ++bx) {
         const double ei = box(bx - Wi, bx + Wi, cy - Wi, cy + Wi), ai = box_area(bx - Wi, bx + Wi, cy - Wi, cy + Wi);
         auto ring_mean = [&](int W) {
           return (box(bx - W, bx + W, cy - W, cy + W) - ei) / std::max(1.0, box_area(bx - W, bx + W, cy - W, cy + W) - ai);
         };
-        thr[(size_t)r * tw + (bx - tbx0)] = std::max(kHighlight * ring_mean(Wb), kHighlight * ring_mean(Wo));
+        T.t[(size_t)r * T.w + (bx - T.bx0)] = std::max(kHighlight * ring_mean(Wb), kHighlight * ring_mean(Wo));
       }
     });
-    parallel_for(nby, threads, [&](int by, int worker) {
-      for (int g = 0; g < P.ngrids; ++g)
-        for (int gy = by * B; gy < std::min(P.ph, by * B + B); ++gy) {
-          if (!row_has(g, gy, v)) continue;
-          const double* trow = &thr[(size_t)(std::min(std::max(gy, fy0), fy1 - 1) / B - tby0) * tw];
-          for (int gx = 0; gx < P.pw; ++gx) {
-            size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
-            if (plev[p] != v) continue;
-            double e = particle_energy(&weight_col[4 * p]);
-            if (!(e > 0.0)) continue;
-            if (e > trow[std::min(std::max(gx, fx0), fx1 - 1) / B - tbx0]) {
-              keep[p] = 1;
-              hi_rows[worker][P.lay[p]] = 1;
-            }
-          }
+  }
+  // the coarse particles above their block's threshold, all levels in one pass
+  if (ev > 0) {
+    std::vector<std::vector<unsigned char>> hi_rows(threads, std::vector<unsigned char>(P.nlayers, 0));
+    parallel_for(nrows_all, threads, [&](int row, int worker) {
+      if ((rowlev[row] >> 1) == 0) return;  // no coarse particle in this row
+      const int gy = std::min(std::max(row % P.ph, fy0), fy1 - 1);
+      for (int gx = 0; gx < P.pw; ++gx) {
+        size_t p = (size_t)row * P.pw + gx;
+        const int v = plev[p];
+        if (v == 0 || v == kNoLevel) continue;
+        double e = particle_energy(&weight_col[4 * p]);
+        if (!(e > 0.0)) continue;
+        const Thresholds& T = thr[v];
+        if (e > T.t[(size_t)(gy / (1 << v) - T.by0) * T.w + std::min(std::max(gx, fx0), fx1 - 1) / (1 << v) - T.bx0]) {
+          keep[p] = 1;
+          hi_rows[worker][P.lay[p]] = 1;
         }
+      }
     });
     for (auto& h : hi_rows)
       for (int l = 0; l < P.nlayers; ++l) has_hi[l] |= h[l];
@@ -1121,10 +1207,24 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       std::vector<int> lay;
     };
     std::vector<Out> rows(nby);
-    parallel_for(nby, threads, [&](int r, int) {
+    // per worker, a block row's accumulators (nbx x nslots), cleared after
+    // each row where it was touched (most are empty: a block row holds few
+    // layers)
+    const Acc empty{{0, 0, 0, 0}, 0, 0, 0, 0, INFINITY, -INFINITY, 0};
+    struct Work {
+      std::vector<Acc> acc;
+      std::vector<unsigned char> split;
+      std::vector<size_t> touched;
+    };
+    std::vector<Work> work(threads);
+    parallel_for(nby, threads, [&](int r, int worker) {
       const int by = by0 + r;
-      std::vector<Acc> acc((size_t)nbx * Lv.nslots);
-      for (auto& a : acc) a = Acc{{0, 0, 0, 0}, 0, 0, 0, 0, INFINITY, -INFINITY, 0};
+      Work& W = work[worker];
+      if (W.acc.empty()) {
+        W.acc.assign((size_t)nbx * Lv.nslots, empty);
+        W.split.assign(W.acc.size(), 0);
+      }
+      std::vector<Acc>& acc = W.acc;
       auto members = [&](auto&& f) {
         for (int g = 0; g < P.ngrids; ++g)
           for (int y = std::max(by * B, -P.pad); y < std::min(by * B + B, P.h + P.pad); ++y) {
@@ -1142,7 +1242,9 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
           }
       };
       members([&](size_t p, int x, int y) {
-        Acc& a = acc[(size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]]];
+        const size_t i = (size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]];
+        Acc& a = acc[i];
+        if (a.n == 0) W.touched.push_back(i);
         const float* c = &P.col[4 * p];
         const float* wc = &weight_col[4 * p];
         double e = particle_energy(wc) + 1e-4 * std::max(0.f, wc[3]) + 1e-30;
@@ -1166,11 +1268,11 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
         o.pos.push_back((float)(fy / B + 0.5 - (by + 1)));
         o.lay.push_back(sl);
       };
-      std::vector<unsigned char> split(acc.size(), 0);
+      std::vector<unsigned char>& split = W.split;
+      std::sort(W.touched.begin(), W.touched.end());  // emitted in block, then slot order
       bool any_split = false;
-      for (size_t i = 0; i < acc.size(); ++i) {
+      for (size_t i : W.touched) {
         const Acc& a = acc[i];
-        if (a.n == 0) continue;
         if (a.n > 1 && a.rmax - a.rmin > (float)B) { split[i] = 1; any_split = true; continue; }
         float c[4] = {(float)a.c[0], (float)a.c[1], (float)a.c[2], (float)a.c[3]};
         double fx = a.ex / a.e, fy = a.ey / a.e;
@@ -1186,6 +1288,11 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
           size_t i = (size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]];
           if (split[i]) emit(&P.col[4 * p], &P.geo[4 * p], x + 0.5, y + 0.5, slot[P.lay[p]]);
         });
+      for (size_t i : W.touched) {
+        acc[i] = empty;
+        split[i] = 0;
+      }
+      W.touched.clear();
     });
     Lv.rowstart.assign(nby + 1, 0);
     for (int r = 0; r < nby; ++r) Lv.rowstart[r + 1] = Lv.rowstart[r] + (int)rows[r].lay.size();
@@ -1212,6 +1319,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
   // the full-resolution grids keep the level-0 layers and the highlights, by slot
   std::vector<long> kept(threads, 0);
   parallel_for(nrows_all, threads, [&](int row, int worker) {
+    long k = 0;
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p) {
       int l = P.lay[p];
       bool coarse_p = plev[p] != 0 && plev[p] != kNoLevel;
@@ -1220,9 +1328,10 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
         P.lay[p] = 0;
       } else {
         P.lay[p] = fslot[l] >= 0 ? fslot[l] : 0;  // (nrm 0 where a layer has no slot)
-        kept[worker] += coarse_p;
+        k += coarse_p;
       }
     }
+    kept[worker] += k;
   });
   for (long k : kept) st.lod_highlights += k;
   if (P.nslots == 0) {
