@@ -272,13 +272,20 @@ BK_FN float bk_band_bottom(int dy, int sr, int nsub, float oy, float hsub) {
  * integrated over 4 (below 3 px) or 2 (below 8 px) bands per row, each with
  * its own span, so the outline's slope inside a row still shows */
 #define BK_SUBROWS_OF(aR) ((aR) < 3.0f ? 4 : ((aR) < 8.0f ? 2 : 1))
+/* ... but one band per row at the coarse levels (bk_stripe_lod): a coarse
+ * sprite (4-8 level px) is read back through a tent 2 level px wide, which
+ * smooths the outline's slope inside a level row away.  0.6-0.7x the coarse
+ * levels' time; the blur sweep's errors against the ray-traced references
+ * stay the same or lower to four digits (docs/renderer.md, "Levels of
+ * detail"). */
+#define BK_COARSE_SUBROWS 1
 
 /* Span path for one sprite.  Emits sprite rows dy in [dy0, dy1] (image rows
  * down, relative to the sprite's row) into D (D points at row dy0; rows
  * `rstride` floats apart), the sprite centre at output column cx and oy rows
  * below its row (oy = 0 on the pixel grid; coarse levels place merged
  * particles in between), colour c (already scaled by the particle's
- * normalisation).
+ * normalisation), `subrows` bands per row (0: BK_SUBROWS_OF its radius).
  *
  * Each ring's outline is integrated exactly over each pixel row (or
  * sub-row): it gets one span whose value is the ring's covered height there
@@ -287,13 +294,13 @@ BK_FN float bk_band_bottom(int dy, int sr, int nsub, float oy, float hsub) {
  * of its ring staircase (bk_span_area): its normalisation is O(1). */
 BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, float ey,
                           int dy0, int dy1, BK_GLOBAL float* D, int rstride, int width, float cx,
-                          float oy, const float* cc) {
+                          float oy, const float* cc, int subrows) {
   const bk_float4 c = bk_f4(cc[0], cc[1], cc[2], cc[3]);
   float aRc = bk_fabs(R);
   BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR) + BK_RING_CLASS_OF(aRc) * BK_R_SIZE;
   int K = (int)rg[BK_R_COUNT];
   int M = (int)L[BK_L_NOUT];
-  const int nsub = BK_SUBROWS_OF(aRc);
+  const int nsub = subrows > 0 ? subrows : BK_SUBROWS_OF(aRc);
   const float hsub = 1.0f / (float)nsub;
   if (M == 0) {
     /* a circular aperture: the squeezed sprite is an ellipse, d^T Q d <= (rho R)^2
@@ -471,7 +478,7 @@ BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, f
   for (int i = 0; i < (2 * h + 1) * rs; ++i) B[i] = 0.0f;
   float area = bk_span_area(L, R, s);
   float c[4] = {area > 1.0e-12f ? 1.0f / area : 0.0f, 0.0f, 0.0f, 0.0f};
-  bk_span_sprite(L, R, s, ex, ey, -h, h, B, rs, BK_STAMP_COLS - 1, (float)(BK_STAMP_H + 1), 0.0f, c);
+  bk_span_sprite(L, R, s, ex, ey, -h, h, B, rs, BK_STAMP_COLS - 1, (float)(BK_STAMP_H + 1), 0.0f, c, 0);
   /* one row and column more each side, zero: the other node of a bin reaches
    * at most that far (bk_stamp_add reads the larger footprint of the two) */
   const int e = h + 1 < BK_STAMP_H ? h + 1 : BK_STAMP_H;
@@ -729,7 +736,7 @@ BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK
                     &shi[lay[p]]);
       float c[4] = {col[4 * p] * n, col[4 * p + 1] * n, col[4 * p + 2] * n, col[4 * p + 3] * n};
       bk_span_sprite(L, R, geo[4 * p + 1], geo[4 * p + 2], geo[4 * p + 3], dy0, dy1, Dl, rstride, width, cx,
-                     pos[2 * p + 1], c);
+                     pos[2 * p + 1], c, BK_COARSE_SUBROWS);
     }
   }
   for (int l = 0; l < nslots; ++l)
@@ -837,7 +844,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       }
       if (bk_fabs(R) >= span_radius) {
         for (int k = 0; k < 4; ++k) c[k] *= n;
-        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, (float)cx, 0.0f, c);
+        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, (float)cx, 0.0f, c, 0);
         continue;
       }
       int xa = cx - h < 0 ? 0 : cx - h, xb = cx + h > width - 1 ? width - 1 : cx + h;

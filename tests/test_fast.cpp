@@ -183,8 +183,9 @@ TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
 // HDR lights): the fast path (at detail 8 and at the default, 4) against the
 // exact per-pixel path, against the full-resolution span path, and the span
 // path against the exact one.  Relative RMS measured: fast vs span 0.0013
-// (detail 8) and 0.0037 (detail 4), bound 0.01; fast vs exact 0.0049 and
-// 0.0061 against the span path's own 0.0048, bound that + 0.005.
+// (detail 8) and 0.0039 (detail 4; 0.0037 with two sub-rows per coarse row),
+// bound 0.01; fast vs exact 0.0050 and 0.0062 against the span path's own
+// 0.0048, bound that + 0.005.
 TEST(LevelsOfDetail, TexturedSceneCloseToExactPath) {
   Camera cam = bt::artist_camera(2.0, 100.0);
   cam.max_radius = 60;
@@ -302,7 +303,7 @@ static double span_sum_error(const std::vector<float>& L, float R, float s, floa
   int W = 4 * h + 8, rstride = 4 * (W + 1);
   std::vector<float> D((size_t)(2 * h + 1) * rstride, 0.f);
   float c[4] = {1, 1, 1, 1};
-  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c);
+  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c, 0);
   double tot = 0;
   for (int r = 0; r <= 2 * h; ++r) {
     double a = 0;
@@ -410,7 +411,7 @@ StampCase stamp_vs_bands(const std::vector<float>& L, float R, float s, float ex
   const int h = bk_footprint(R), rs = 4 * (W + 1), rows = 2 * h + 1;
   std::vector<float> A((size_t)rows * rs, 0.f), B((size_t)rows * rs, 0.f), build(BK_STAMP_BUILD);
   float c[4] = {1.f / bk_span_area(L.data(), R, s), 0, 0, 0}, one[4] = {1, 0, 0, 0};
-  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c);
+  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c, 0);
   bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), build.data(), slots.data());
   double d = 0, a = 0, e = 0;
   for (int r = 0; r < rows; ++r) {
@@ -441,7 +442,7 @@ StampCase stamp_vs_bands(const std::vector<float>& L, float R, float s, float ex
 // (measured 2.4e-6; bound 1e-5).
 TEST(Stamps, MatchTheBandPathPerSprite) {
   const std::string table = std::string(BOKEH_SOURCE_DIR) + "/samples/lenses/table_7blade.json";
-  for (const std::string name : {table, std::string("hexagon"), std::string("ideal")}) {
+  for (const std::string& name : {table, std::string("hexagon"), std::string("ideal")}) {
     Lens lens = name == table ? load_lens(name) : preset(name);
     auto L = lens.block(1920, 1080);
     std::vector<int> tag(BK_STAMP_SLOTS, -1);
