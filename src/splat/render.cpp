@@ -1373,18 +1373,23 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
   Progress prog("render (cpu)", total);
   std::atomic<int> done{0};
   std::vector<std::vector<float>> bufs(threads);
-  for (const Level& Lv : P.levels) {
+  // the coarse levels' stripes, all levels in one pool (a level of a few
+  // stripes would leave a thread idle at its end): level, stripe
+  std::vector<std::pair<int, int>> lod_tasks;
+  for (int i = 0; i < (int)P.levels.size(); ++i)
+    for (int si = 0; si < (P.levels[i].lh + kStripe - 1) / kStripe; ++si) lod_tasks.emplace_back(i, si);
+  parallel_for((int)lod_tasks.size(), threads, [&](int task, int worker) {
+    const Level& Lv = P.levels[lod_tasks[task].first];
+    const int si = lod_tasks[task].second;
     const size_t scratch = bk_stripe_scratch(Lv.nslots, kStripe, Lv.lw, 0);
-    float scale = 1.f / (float)(1 << (2 * Lv.v));
-    parallel_for((Lv.lh + kStripe - 1) / kStripe, threads, [&](int si, int worker) {
-      auto& D = bufs[worker];
-      if (D.size() < scratch) D.resize(scratch);
-      bk_stripe_lod(P.L.data(), Lv.col.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), Lv.lay.data(),
-                    Lv.rowstart.data(), Lv.rowmax.data(), Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax,
-                    scale, si * kStripe, kStripe, D.data(), lod.data() + Lv.obase, lodflags.data() + Lv.fbase);
-      prog.update(++done);
-    });
-  }
+    const float scale = 1.f / (float)(1 << (2 * Lv.v));
+    auto& D = bufs[worker];
+    if (D.size() < scratch) D.resize(scratch);
+    bk_stripe_lod(P.L.data(), Lv.col.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), Lv.lay.data(),
+                  Lv.rowstart.data(), Lv.rowmax.data(), Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax,
+                  scale, si * kStripe, kStripe, D.data(), lod.data() + Lv.obase, lodflags.data() + Lv.fbase);
+    prog.update(++done);
+  });
   double t2 = now_ms();
   st.ms_lod = t2 - t1;
   const size_t scratch = bk_stripe_scratch(P.nslots, kStripe, P.w, P.stamps);
