@@ -432,10 +432,13 @@ BK_FN float bk_span_area(BK_CONST const float* L, float R, float s) {
 #define BK_STAMP_ROWS (2 * BK_STAMP_H + 1)
 #define BK_STAMP_COLS (2 * BK_STAMP_H + 3) /* difference entries; centre column BK_STAMP_H + 1 */
 #define BK_STAMP_SIZE (BK_STAMP_ROWS * BK_STAMP_COLS)
+/* a slot: the entries, then per row the first and last column that is not
+ * zero (as floats; first > last: none), so that an add skips the corners */
+#define BK_STAMP_SLOT (BK_STAMP_SIZE + 2 * BK_STAMP_ROWS)
 #define BK_STAMP_SLOTS 1024 /* direct-mapped; a power of two */
 #define BK_STAMP_BUILD (4 * BK_STAMP_SIZE)
 /* floats of scratch the stamps take after a stripe's difference rows */
-#define BK_STAMP_SCRATCH (BK_STAMP_BUILD + BK_STAMP_SLOTS * BK_STAMP_SIZE)
+#define BK_STAMP_SCRATCH (BK_STAMP_BUILD + BK_STAMP_SLOTS * BK_STAMP_SLOT)
 
 /* Floats of scratch one stripe of sh rows takes (bk_stripe, bk_stripe_lod):
  * nslots layers of difference rows, then the stamps' room when drawn with
@@ -486,7 +489,17 @@ BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, f
   const int j1 = BK_STAMP_H + 3 + h < BK_STAMP_COLS - 1 ? BK_STAMP_H + 3 + h : BK_STAMP_COLS - 1;
   for (int dy = -e; dy <= e; ++dy) {
     BK_GLOBAL float* o = S + (dy + BK_STAMP_H) * BK_STAMP_COLS;
-    for (int j = j0; j <= j1; ++j) o[j] = dy >= -h && dy <= h ? B[(dy + h) * rs + 4 * j] : 0.0f;
+    int first = BK_STAMP_COLS, last = -1;
+    for (int j = j0; j <= j1; ++j) {
+      const float v = dy >= -h && dy <= h ? B[(dy + h) * rs + 4 * j] : 0.0f;
+      o[j] = v;
+      if (v != 0.0f) {
+        if (first > j) first = j;
+        last = j;
+      }
+    }
+    S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H)] = (float)first;
+    S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H) + 1] = (float)last;
   }
 }
 
@@ -505,13 +518,18 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
     BK_GLOBAL const float* a = A + (dy + BK_STAMP_H) * BK_STAMP_COLS;
     BK_GLOBAL const float* b = Bs + (dy + BK_STAMP_H) * BK_STAMP_COLS;
     BK_GLOBAL float* d = D + (dy - dy0) * rstride;
-    int j = ja;
+    /* the columns where either stamp is not zero (the rest add nothing) */
+    BK_GLOBAL const float* ea = A + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
+    BK_GLOBAL const float* eb = Bs + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
+    const int f = (int)(ea[0] < eb[0] ? ea[0] : eb[0]), l = (int)(ea[1] > eb[1] ? ea[1] : eb[1]);
+    int j = ja > f ? ja : f;
+    const int je = jb < l ? jb : l;
     if (off + j < 0) {
       float w = 0.0f;
-      for (; j <= jb && off + j <= 0; ++j) w += a[j] + t * (b[j] - a[j]);
+      for (; j <= je && off + j <= 0; ++j) w += a[j] + t * (b[j] - a[j]);
       bk_st4(bk_ld4(d) + c * w, d);
     }
-    for (; j <= jb; ++j) {
+    for (; j <= je; ++j) {
       float w = a[j] + t * (b[j] - a[j]);
       BK_GLOBAL float* p = d + 4 * (off + j);
       bk_st4(bk_ld4(p) + c * w, p);
@@ -560,7 +578,7 @@ BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, 
      * not multiples of the slot count) */
     int slot = (int)((unsigned)((n + m) * 73 + alt * 511 + (R < 0.0f) * 257 + iqx * 31 + iqy * 17) &
                      (unsigned)(BK_STAMP_SLOTS - 1));
-    BK_GLOBAL float* S = sts + slot * BK_STAMP_SIZE;
+    BK_GLOBAL float* S = sts + slot * BK_STAMP_SLOT;
     if (tag[slot] != key) {
       float qex, qey;
       float qs = bk_stamp_squeeze(iqx, iqy, &qex, &qey);

@@ -446,7 +446,7 @@ TEST(Stamps, MatchTheBandPathPerSprite) {
     Lens lens = name == table ? load_lens(name) : preset(name);
     auto L = lens.block(1920, 1080);
     std::vector<int> tag(BK_STAMP_SLOTS, -1);
-    std::vector<float> slots((size_t)BK_STAMP_SLOTS * BK_STAMP_SIZE);
+    std::vector<float> slots((size_t)BK_STAMP_SLOTS * BK_STAMP_SLOT);
     double worst = 0, sum = 0, worst_e = 0;
     float worst_R = 0;
     int n = 0;
@@ -480,7 +480,7 @@ TEST(Stamps, ResultDoesNotDependOnTheCache) {
   Lens lens = preset("cats-eye");
   auto L = lens.block(1920, 1080);
   std::vector<int> cold(BK_STAMP_SLOTS, -1), warm(BK_STAMP_SLOTS, -1);
-  std::vector<float> s1((size_t)BK_STAMP_SLOTS * BK_STAMP_SIZE), s2 = s1;
+  std::vector<float> s1((size_t)BK_STAMP_SLOTS * BK_STAMP_SLOT), s2 = s1;
   for (int t = 0; t < 3000; ++t) {
     float R = (t % 2 ? -1.f : 1.f) * (0.5f + 7.4f * (float)((t * 37) % 1000) / 1000.f);
     float px = (float)((t * 131) % 1920), py = (float)((t * 71) % 1080), ex, ey;
