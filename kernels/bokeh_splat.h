@@ -796,13 +796,6 @@ BK_FN void bk_norm_list(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_
  * nlayers layers composite in the order of lmeta; ncoarse counts their
  * coarse parts (read from lod; 0: the slots are the layers).
  * D is this stripe's scratch: nslots * sh * (width + 1) * 4 floats. */
-/* A stripe visits its particles in columns of BK_STRIPE_TILE: a column's
- * sprites write a band of the difference rows about 32 + 2 r entries wide,
- * which stays in cache while the next particle row's sprites add to it
- * (whole rows of 16 slots do not).  The full-resolution stripes took 2-13%
- * less time on the CPU path at R = 8 in five interleaved pairs (128: within
- * the noise); the sums change order, so images change by float rounding. */
-#define BK_STRIPE_TILE 32
 BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLOBAL const float* geo,
                      BK_GLOBAL const float* nrm, BK_GLOBAL const int* lay, BK_GLOBAL const int* rowmax,
                      int pw, int ph, int pad, int ngrids, int width, int height, int nslots, int nlayers,
@@ -829,17 +822,14 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   int g0 = y0 + pad - rmax, g1 = y0 + sh - 1 + pad + rmax;
   if (g0 < 0) g0 = 0;
   if (g1 > ph - 1) g1 = ph - 1;
-  /* grid 0: the pixels; grid 1 (when present): hidden-background particles;
-   * column by column (BK_STRIPE_TILE) */
-  for (int tx = 0; tx < pw; tx += BK_STRIPE_TILE)
+  /* grid 0: the pixels; grid 1 (when present): hidden-background particles */
   for (int grid = 0; grid < ngrids; ++grid)
   for (int gy = g0; gy <= g1; ++gy) {
     int reach = rowmax[grid * ph + gy];
     /* sprite rows dy = (output row + pad) - gy that fall in the stripe */
     int lo = y0 + pad - gy, hi = y0 + sh - 1 + pad - gy;
     if (lo > reach || hi < -reach) continue;
-    const int tx1 = tx + BK_STRIPE_TILE < pw ? tx + BK_STRIPE_TILE : pw;
-    for (int gx = tx; gx < tx1; ++gx) {
+    for (int gx = 0; gx < pw; ++gx) {
       int p = (grid * ph + gy) * pw + gx;
       float n = nrm[p];
       if (n == 0.0f) continue;
