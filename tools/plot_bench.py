@@ -70,10 +70,8 @@ def panel(ax, rows, title, reference, extra=()):
     ax.set_ylabel("ms per 1920 x 1080 frame")
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
-    # the constant frame's legend below its curves, above its floors; the
-    # ramp frame's, with more lines, beside the panel
-    ax.legend(fontsize=7, loc="lower right" if reference else "upper left",
-              bbox_to_anchor=(1.0, 0.1) if reference else (1.01, 1.0))
+    # beside the panel: inside, it hid curves whenever the times moved
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 
 
 def main():
@@ -81,7 +79,7 @@ def main():
     c, r = load(const_csv), load(ramp_csv)
     extra = [load(p) for p in sys.argv[4:]]
     cpu = c[0]["cpu"] if c else ""
-    fig, axes = plt.subplots(1, 2, figsize=(15, 5))
+    fig, axes = plt.subplots(1, 2, figsize=(18, 5))
     panel(axes[0], c, "every pixel blurred by R, round aperture, flat profile", True)
     panel(axes[1], r, "receding textured ground (radii -R/2 .. R), full lens model:\n"
                       "tabulated profile, 7 curved blades, cat's eye 0.35", False, extra)
