@@ -511,6 +511,10 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     parallel_for(chh, threads, [&](int cy0, int) {
       for (int cx0 = 0; cx0 < cw; ++cx0) open_min[(size_t)cy0 * cw + cx0] = cell_open(cx0, cy0);
     });
+  // per cell, the surface its search found for the layer at hand: rgba mean
+  // and R mean, and the pyramid level it was found at (-1: none)
+  Scratch<float> cell((size_t)cw * chh * 5);
+  Scratch<int> cell_lev((size_t)cw * chh);
   // rear-most layers first: where several surfaces could be behind an occluder,
   // the farthest one present is the one it hides (occluders are in front)
   for (int l = P.nlayers - 1; fill && l >= 1; --l) {
@@ -520,10 +524,12 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     std::vector<float> base((size_t)cw * chh * 6, 0.f);
     if (bx1[l] < 0) continue;  // no particles in this layer
     // the window around the layer's box that its search can reach: the
-    // coarsest level searched has cells of at most reach_max px, and a 3x3
-    // neighbourhood of them reaches 2 cells beyond the pixel's own
+    // coarsest level searched has cells of S <= reach_max px, and a cell's
+    // 3x3 neighbourhood there lies within 2 S - cs px of the cell, so a cell
+    // farther than 2 reach_max from the box finds none of this layer's
+    // particles (and a cell that the window's edge cuts finds none either)
     const double reach_max = std::max((double)lmaxR[l], st.max_radius) + 8.0;
-    const int margin = (int)std::ceil(3.0 * reach_max) + 2 * cs;
+    const int margin = (int)std::ceil(2.0 * reach_max) + 2 * cs;
     const int wx0 = std::max(0, bx0[l] - margin), wx1 = std::min(w - 1, bx1[l] + margin);
     const int wy0 = std::max(0, by0[l] - margin), wy1 = std::min(h - 1, by1[l] + margin);
     const int cy_lo = wy0 / cs, cy_hi = wy1 / cs, cx_lo = wx0 / cs, cx_hi = wx1 / cs;
@@ -582,11 +588,11 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     // at least a tenth this layer's (a surface continuing behind the
     // occluder, not a small object beside it: a 1.5 px light in 12 x 12 px is
     // 5%), searched no coarser than any pixel's reach could accept.
-    std::vector<float> cell((size_t)cw * chh * 5, 0.f);  // rgba mean, R mean
-    std::vector<int> cell_lev((size_t)cw * chh, -1);
+    // (cell and cell_lev, allocated once, are set for every cell in the window)
     parallel_for(cy_hi - cy_lo + 1, threads, [&](int cyr, int) {
       const int cy0 = cy_lo + cyr;
       for (int cx0 = cx_lo; cx0 <= cx_hi; ++cx0) {
+        cell_lev[(size_t)cy0 * cw + cx0] = -1;
         if (open_min[(size_t)cy0 * cw + cx0] >= l) continue;  // nothing here for this layer to fill
         for (size_t k = 0; k < lev.size(); ++k) {
           double dist = (double)cs * (1 << k);
