@@ -38,10 +38,37 @@ struct Level {
   int nrows() const { return (int)rowstart.size() - 1; }
 };
 
+// An allocator that leaves trivial elements uninitialised where a vector
+// grows without a value (resize(n)): the particle grids are frame-sized and
+// filled in parallel, and zeroing them first took one thread 20-40 ms a
+// 1080p frame.  resize(n, value) and assign still initialise.
+template <class T>
+struct NoInit : std::allocator<T> {
+  template <class U>
+  struct rebind {
+    using other = NoInit<U>;
+  };
+  NoInit() = default;
+  template <class U>
+  NoInit(const NoInit<U>&) noexcept {}
+  template <class U>
+  void construct(U* p) noexcept {
+    ::new ((void*)p) U;
+  }
+  template <class U, class... A>
+  void construct(U* p, A&&... a) {
+    ::new ((void*)p) U(std::forward<A>(a)...);
+  }
+};
+template <class T>
+using GridVec = std::vector<T, NoInit<T>>;
+
 struct Particles {
   int w = 0, h = 0, pw = 0, ph = 0, pad = 0, rmax = 0, nlayers = 1, ngrids = 1;
-  std::vector<float> L, col, geo, nrm;
-  std::vector<int> lay, rowmax;  // lay: global layer; after build_levels, the full-resolution slot
+  std::vector<float> L;
+  GridVec<float> col, geo, nrm;  // per particle of every grid: every element is written (resize leaves them)
+  GridVec<int> lay;
+  std::vector<int> rowmax;       // lay: global layer; after build_levels, the full-resolution slot
   float span_radius = 3.f;
   int stamps = 0;                // full-resolution sprites below BK_STAMP_RMAX from stamps
   int nslots = 1;                // layers drawn at full resolution
@@ -68,10 +95,10 @@ void advise_huge(void* p, size_t bytes) {
 }
 
 // Reserves room for n elements of v, untouched, in such memory.
-template <class T>
-void reserve_huge(std::vector<T>& v, size_t n) {
+template <class T, class A>
+void reserve_huge(std::vector<T, A>& v, size_t n) {
   if (v.capacity() >= n) return;
-  std::vector<T>().swap(v);
+  std::vector<T, A>().swap(v);
   v.reserve(n);
   advise_huge(v.data(), n * sizeof(T));
 }
@@ -669,15 +696,20 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
   // grid 1, padded like grid 0
   const size_t np = (size_t)P.pw * P.ph;
   P.ngrids = 2;
-  P.col.resize(8 * np, 0.f);
-  P.geo.resize(8 * np, 0.f);
-  P.nrm.resize(2 * np, 0.f);
-  P.lay.resize(2 * np, 0);
+  P.col.resize(8 * np);  // (every element is written below)
+  P.geo.resize(8 * np);
+  P.nrm.resize(2 * np);
+  P.lay.resize(2 * np);
   parallel_for(P.ph, threads, [&](int gy, int) {
     for (int gx = 0; gx < P.pw; ++gx) {
       int x = std::clamp(gx - P.pad, 0, w - 1), y = std::clamp(gy - P.pad, 0, h - 1);
       size_t s = (size_t)y * w + x, p = np + (size_t)gy * P.pw + gx;
-      if (hl[s] < 0) continue;
+      if (hl[s] < 0) {  // no hidden particle here: an empty slot
+        for (int k = 0; k < 4; ++k) P.col[4 * p + k] = P.geo[4 * p + k] = 0.f;
+        P.nrm[p] = 0.f;
+        P.lay[p] = 0;
+        continue;
+      }
       for (int k = 0; k < 4; ++k) P.col[4 * p + k] = hc[4 * s + k];
       // the squeeze is the position's: grid 0's (set_geometry there)
       P.geo[4 * p] = hr[s];
@@ -1343,10 +1375,10 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
   if (P.nslots == 0) {
     // every layer is coarse and nothing stayed: no full-resolution particles
     P.ngrids = 0;
-    std::vector<float>().swap(P.col);
-    std::vector<float>().swap(P.geo);
-    std::vector<float>().swap(P.nrm);
-    std::vector<int>().swap(P.lay);
+    GridVec<float>().swap(P.col);
+    GridVec<float>().swap(P.geo);
+    GridVec<float>().swap(P.nrm);
+    GridVec<int>().swap(P.lay);
   }
   grid_reach(P, threads);
 }
@@ -1583,8 +1615,9 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   // weights are the beauty's particles (the same decisions give the same
   // grids), prepared alongside or taken from the cache when it holds this
   // guide's (GuideCache, render.h)
-  std::vector<float> guide_col;            // prepared here when there is no cache
-  const std::vector<float>* gcol = nullptr;  // the merging's weights (null: the particles' own)
+  GridVec<float> guide_col;  // prepared here when there is no cache
+  const float* gcol = nullptr;  // the merging's weights (null: the particles' own), gsize floats
+  size_t gsize = 0;
   if (detail > 0.f) {
     const void* key[5] = {in.guide ? in.guide : in.rgba, in.z, &cam, &lens, &opt};
     const bool hit = cache && !cache->col.empty() && cache->width == in.width && cache->height == in.height &&
@@ -1594,7 +1627,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
       cache->width = in.width;
       cache->height = in.height;
       cache->col.clear();
-      if (!in.guide) cache->col = P.col;  // the frame guides itself: these are its guide's particles
+      if (!in.guide) cache->col.assign(P.col.begin(), P.col.end());  // the frame guides itself: its guide's particles
     }
     if (in.guide) {
       if (hit) {
@@ -1606,15 +1639,19 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
         RenderStats gst;
         Particles G = prepare(gi, cam, lens, lr, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
                               opt.snap_edges, opt.soft_layers, gst);
-        (cache ? cache->col : guide_col) = std::move(G.col);
+        if (cache)
+          cache->col.assign(G.col.begin(), G.col.end());
+        else
+          guide_col = std::move(G.col);
       }
-      gcol = cache ? &cache->col : &guide_col;
+      gcol = cache ? cache->col.data() : guide_col.data();
+      gsize = cache ? cache->col.size() : guide_col.size();
     }
   }
-  if (gcol && gcol->size() != P.col.size())
-    throw Error("render: the guide's particles do not match the colour layer's (" + std::to_string(gcol->size()) +
+  if (gcol && gsize != P.col.size())
+    throw Error("render: the guide's particles do not match the colour layer's (" + std::to_string(gsize) +
                 " and " + std::to_string(P.col.size()) + " floats)");
-  build_levels(P, lr, thread_count(opt.threads), st, gcol ? gcol->data() : P.col.data());
+  build_levels(P, lr, thread_count(opt.threads), st, gcol ? gcol : P.col.data());
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
   std::vector<float> out;
