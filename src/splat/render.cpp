@@ -150,25 +150,43 @@ int LayerPlan::layer_of(float R) const {
   return (int)upper.size() - 1;
 }
 
-LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned char>& valid, int max_layers) {
+LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned char>& valid, int max_layers,
+                      int threads) {
   LayerPlan plan;
   if (max_layers <= 1) {
     plan.upper = {INFINITY};
     return plan;
   }
-  // histogram of signed radii in 1/32 px bins (no sort of the whole frame)
+  // histogram of signed radii in 1/32 px bins (no sort of the whole frame),
+  // in chunks: each chunk's range, then each worker's occupied bins
+  threads = std::max(1, threads);
+  constexpr size_t kChunk = 1 << 16;
+  const int nchunks = (int)((R.size() + kChunk - 1) / kChunk);
+  std::vector<float> clo(nchunks, INFINITY), chi(nchunks, -INFINITY);
+  parallel_for(nchunks, threads, [&](int c, int) {
+    float l = INFINITY, h = -INFINITY;
+    for (size_t i = c * kChunk; i < std::min(R.size(), (c + 1) * kChunk); ++i)
+      if (valid[i]) { l = std::min(l, R[i]); h = std::max(h, R[i]); }
+    clo[c] = l;
+    chi[c] = h;
+  });
   float lo = INFINITY, hi = -INFINITY;
-  for (size_t i = 0; i < R.size(); ++i)
-    if (valid[i]) { lo = std::min(lo, R[i]); hi = std::max(hi, R[i]); }
+  for (int c = 0; c < nchunks; ++c) { lo = std::min(lo, clo[c]); hi = std::max(hi, chi[c]); }
   if (!(lo <= hi)) {
     plan.upper = {INFINITY};
     return plan;
   }
   const float bin = 1.f / 32;
   const long nb = (long)std::floor((hi - lo) / bin) + 1;
+  std::vector<std::vector<unsigned char>> occ_w(threads, std::vector<unsigned char>(nb, 0));
+  parallel_for(nchunks, threads, [&](int c, int worker) {
+    unsigned char* o = occ_w[worker].data();
+    for (size_t i = c * kChunk; i < std::min(R.size(), (c + 1) * kChunk); ++i)
+      if (valid[i]) o[std::min(nb - 1, (long)((R[i] - lo) / bin))] = 1;
+  });
   std::vector<unsigned char> occ(nb, 0);
-  for (size_t i = 0; i < R.size(); ++i)
-    if (valid[i]) occ[std::min(nb - 1, (long)((R[i] - lo) / bin))] = 1;
+  for (const auto& o : occ_w)
+    for (long q = 0; q < nb; ++q) occ[q] |= o[q];
   // intervals [start, end): a layer starts at the first occupied radius a
   std::vector<std::pair<float, float>> iv;
   long b = 0;
@@ -941,11 +959,17 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
     }
   }
   // the layer plan sees the far parts of split pixels too
-  std::vector<float> Rall(R);
-  std::vector<unsigned char> vall(valid);
-  for (size_t i = 0; i < es.on.size(); ++i)
-    if (es.on[i]) { Rall.push_back(es.secR[i]); vall.push_back(1); }
-  LayerPlan plan = plan_layers(Rall, vall, std::min(max_layers, BK_MAX_LAYERS));
+  // (copied only when there are such parts)
+  std::vector<float> Rall;
+  std::vector<unsigned char> vall;
+  if (std::find(es.on.begin(), es.on.end(), 1) != es.on.end()) {
+    Rall = R;
+    vall = valid;
+    for (size_t i = 0; i < es.on.size(); ++i)
+      if (es.on[i]) { Rall.push_back(es.secR[i]); vall.push_back(1); }
+  }
+  LayerPlan plan = plan_layers(Rall.empty() ? R : Rall, Rall.empty() ? valid : vall,
+                               std::min(max_layers, BK_MAX_LAYERS), threads);
   if (!soft_layers) plan.zone.assign(plan.zone.size(), 0.f);  // every boundary hard
   P.nlayers = plan.count();
   st.layers = P.nlayers;

@@ -37,8 +37,9 @@ struct LayerPlan {
   // its front-layer fraction *wfront; -1 (and 1) outside every zone.
   int zone_of(float R, int own, float* wfront) const;
 };
+// (threads: how many the histogram may use; the plan does not depend on it)
 LayerPlan plan_layers(const std::vector<float>& signed_radius, const std::vector<unsigned char>& valid,
-                      int max_layers);
+                      int max_layers, int threads = 1);
 
 struct RenderOptions {
   enum class Path { Auto, Cpu, OpenCL };
