@@ -39,9 +39,10 @@ struct Level {
 };
 
 // An allocator that leaves trivial elements uninitialised where a vector
-// grows without a value (resize(n)): the particle grids are frame-sized and
-// filled in parallel, and zeroing them first took one thread 20-40 ms a
-// 1080p frame.  resize(n, value) and assign still initialise.
+// grows without a value (resize(n)): the particle grids and the frame-sized
+// scratch are filled in parallel, and zeroing the grids first took one
+// thread 20-40 ms a 1080p frame.  resize(n, value) and assign still
+// initialise.
 template <class T>
 struct NoInit : std::allocator<T> {
   template <class U>
@@ -66,9 +67,10 @@ using GridVec = std::vector<T, NoInit<T>>;
 struct Particles {
   int w = 0, h = 0, pw = 0, ph = 0, pad = 0, rmax = 0, nlayers = 1, ngrids = 1;
   std::vector<float> L;
-  GridVec<float> col, geo, nrm;  // per particle of every grid: every element is written (resize leaves them)
-  GridVec<int> lay;
-  std::vector<int> rowmax;       // lay: global layer; after build_levels, the full-resolution slot
+  // per particle of every grid (resize leaves them uninitialised: every element is written)
+  GridVec<float> col, geo, nrm;
+  GridVec<int> lay;  // global layer; after build_levels, the full-resolution slot
+  std::vector<int> rowmax;
   float span_radius = 3.f;
   int stamps = 0;                // full-resolution sprites below BK_STAMP_RMAX from stamps
   int nslots = 1;                // layers drawn at full resolution
@@ -103,18 +105,15 @@ void reserve_huge(std::vector<T, A>& v, size_t n) {
   advise_huge(v.data(), n * sizeof(T));
 }
 
-// Frame-sized scratch of a trivial type, left uninitialised (a std::vector
-// would zero it on one thread first): its user fills it in parallel.
+// A frame-sized scratch vector of n elements, left uninitialised (GridVec)
+// in such memory: its user fills it in parallel.
 template <class T>
-class Scratch {
- public:
-  explicit Scratch(size_t n) : p_(new T[n]) { advise_huge(p_.get(), n * sizeof(T)); }
-  T& operator[](size_t i) { return p_[i]; }
-  const T& operator[](size_t i) const { return p_[i]; }
-
- private:
-  std::unique_ptr<T[]> p_;
-};
+GridVec<T> uninit_huge(size_t n) {
+  GridVec<T> v;
+  reserve_huge(v, n);
+  v.resize(n);
+  return v;
+}
 
 int thread_count(int requested) {
   int n = requested > 0 ? requested : (int)std::thread::hardware_concurrency();
@@ -488,7 +487,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
                            const EdgeSplit& es, RenderStats& st) {
   const int w = P.w, h = P.h, cs = 4;
   const int cw = (w + cs - 1) / cs, chh = (h + cs - 1) / cs;
-  Scratch<int> own((size_t)w * h);
+  GridVec<int> own = uninit_huge<int>((size_t)w * h);
   // each pixel's own layer, and each layer's bounding box (pixels) and
   // largest |R|: the fill of layer l reads and writes nothing farther from its
   // box than its search can reach (per row, then merged: min and max)
@@ -524,8 +523,8 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     }
   // hidden particle per pixel: colour, R, layer (-1 none)
   // (the far parts of split edge pixels take the second grid first)
-  Scratch<float> hc((size_t)w * h * 4), hr((size_t)w * h);
-  Scratch<int> hl((size_t)w * h);
+  GridVec<float> hc = uninit_huge<float>((size_t)w * h * 4), hr = uninit_huge<float>((size_t)w * h);
+  GridVec<int> hl = uninit_huge<int>((size_t)w * h);
   const bool splits = !es.on.empty();
   parallel_for(h, threads, [&](int y, int) {
     for (size_t i = (size_t)y * w; i < (size_t)(y + 1) * w; ++i)
@@ -558,8 +557,8 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     });
   // per cell, the surface its search found for the layer at hand: rgba mean
   // and R mean, and the pyramid level it was found at (-1: none)
-  Scratch<float> cell((size_t)cw * chh * 5);
-  Scratch<int> cell_lev((size_t)cw * chh);
+  GridVec<float> cell = uninit_huge<float>((size_t)cw * chh * 5);
+  GridVec<int> cell_lev = uninit_huge<int>((size_t)cw * chh);
   // rear-most layers first: where several surfaces could be behind an occluder,
   // the farthest one present is the one it hides (occluders are in front)
   for (int l = P.nlayers - 1; fill && l >= 1; --l) {
@@ -1125,8 +1124,11 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
               if (P.nrm[p] != 0.f) row[gx / B] += particle_energy(&weight_col[4 * p]);
             }
       });
+      ev = v;
+      ebw = nbx;
+      ebh = nby;
     } else {
-      for (; ev < v; ++ev) {
+      for (; ev < v; ++ev) {  // (ceil halving: ebw, ebh end at nbx, nby)
         const int w2 = (ebw + 1) / 2, h2 = (ebh + 1) / 2;
         std::vector<double> E2((size_t)w2 * h2, 0.0);
         for (int y = 0; y < ebh; ++y)
@@ -1136,9 +1138,6 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
         ebh = h2;
       }
     }
-    ev = v;
-    ebw = nbx;
-    ebh = nby;
     // their summed-area table: S[(by + 1) (nbx + 1) + bx + 1] = sum over blocks <= (bx, by)
     const size_t sw = (size_t)nbx + 1;
     std::vector<double> S(sw * (nby + 1), 0.0);
