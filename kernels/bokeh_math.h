@@ -39,6 +39,7 @@ typedef float4 bk_float4;
 #define bk_f4(a, b, c, d) ((float4)((a), (b), (c), (d)))
 #define bk_ld4(p) vload4(0, (p))
 #define bk_st4(v, p) vstore4((v), 0, (p))
+#define bk_e4(v, k) ((k) == 0 ? (v).s0 : (k) == 1 ? (v).s1 : (k) == 2 ? (v).s2 : (v).s3)
 #else
 #include <cmath>
 #include <cstring>
@@ -58,6 +59,7 @@ typedef float bk_float4 __attribute__((vector_size(16)));
 static inline bk_float4 bk_f4(float a, float b, float c, float d) { bk_float4 v = {a, b, c, d}; return v; }
 static inline bk_float4 bk_ld4(const float* p) { bk_float4 v; std::memcpy(&v, p, sizeof v); return v; }
 static inline void bk_st4(bk_float4 v, float* p) { std::memcpy(p, &v, sizeof v); }
+#define bk_e4(v, k) ((v)[k])
 #endif
 
 #define BK_PI 3.14159265358979323846f

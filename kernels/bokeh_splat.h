@@ -93,8 +93,9 @@ BK_FN void bk_composite(const float* acc, int nlayers, float* out) {
  * -------------------------------------------------------------------------*/
 
 /* Adds value v over the continuous span [a, b] of a difference row (pixel i
- * covers [i - 0.5, i + 0.5]); coverage at the two ends is fractional. */
-BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, bk_float4 c, float v) {
+ * covers [i - 0.5, i + 0.5]); coverage at the two ends is fractional.  ch:
+ * floats per entry, 4 (colour c) or 1 (a stamp: channel 0 of c only). */
+BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, bk_float4 c, float v, int ch) {
   if (a < -0.5f) a = -0.5f;
   if (b > (float)width - 0.5f) b = (float)width - 0.5f;
   if (!(b > a)) return;
@@ -113,6 +114,14 @@ BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, bk_float
     w1 = v - fl;
     w2 = fr - v;
     w3 = -fr;
+  }
+  if (ch == 1) {
+    const float c0 = bk_e4(c, 0);
+    D[il] += c0 * w0;
+    D[il + 1] += c0 * w1;
+    D[ir] += c0 * w2;
+    D[ir + 1] += c0 * w3;
+    return;
   }
   BK_GLOBAL float* d0 = D + 4 * il;
   BK_GLOBAL float* d2 = D + 4 * ir;
@@ -285,7 +294,8 @@ BK_FN float bk_band_bottom(int dy, int sr, int nsub, float oy, float hsub) {
  * `rstride` floats apart), the sprite centre at output column cx and oy rows
  * below its row (oy = 0 on the pixel grid; coarse levels place merged
  * particles in between), colour c (already scaled by the particle's
- * normalisation), `subrows` bands per row (0: BK_SUBROWS_OF its radius).
+ * normalisation), `subrows` bands per row (0: BK_SUBROWS_OF its radius),
+ * ch floats per difference entry (bk_span_add: 4, or 1 for a stamp).
  *
  * Each ring's outline is integrated exactly over each pixel row (or
  * sub-row): it gets one span whose value is the ring's covered height there
@@ -294,7 +304,7 @@ BK_FN float bk_band_bottom(int dy, int sr, int nsub, float oy, float hsub) {
  * of its ring staircase (bk_span_area): its normalisation is O(1). */
 BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, float ey,
                           int dy0, int dy1, BK_GLOBAL float* D, int rstride, int width, float cx,
-                          float oy, const float* cc, int subrows) {
+                          float oy, const float* cc, int subrows, int ch) {
   const bk_float4 c = bk_f4(cc[0], cc[1], cc[2], cc[3]);
   float aRc = bk_fabs(R);
   BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR) + BK_RING_CLASS_OF(aRc) * BK_R_SIZE;
@@ -340,7 +350,7 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
           w1 = w0;
           if (!(hw > 0.0f)) continue;
           bk_span_add(D + (dy - dy0) * rstride, width, cx + (mid - hw) * iq11, cx + (mid + hw) * iq11, c,
-                      amp * h);
+                      amp * h, ch);
         }
     }
     return;
@@ -390,7 +400,7 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
         float xa = bk_chain_int(ax, ay, as, sega, na, &ia, y0, y1) * ih;
         float xb = bk_chain_int(bx, by, bs, segb, nb, &ib, y0, y1) * ih;
         float xl = xa < xb ? xa : xb, xr = xa < xb ? xb : xa;
-        bk_span_add(D + (dy - dy0) * rstride, width, cx + xl, cx + xr, c, amp * (y1 - y0) * rho);
+        bk_span_add(D + (dy - dy0) * rstride, width, cx + xl, cx + xr, c, amp * (y1 - y0) * rho, ch);
         y0 = y1;
       }
   }
@@ -436,9 +446,8 @@ BK_FN float bk_span_area(BK_CONST const float* L, float R, float s) {
  * zero (as floats; first > last: none), so that an add skips the corners */
 #define BK_STAMP_SLOT (BK_STAMP_SIZE + 2 * BK_STAMP_ROWS)
 #define BK_STAMP_SLOTS 1024 /* direct-mapped; a power of two */
-#define BK_STAMP_BUILD (4 * BK_STAMP_SIZE)
 /* floats of scratch the stamps take after a stripe's difference rows */
-#define BK_STAMP_SCRATCH (BK_STAMP_BUILD + BK_STAMP_SLOTS * BK_STAMP_SLOT)
+#define BK_STAMP_SCRATCH (BK_STAMP_SLOTS * BK_STAMP_SLOT)
 
 /* Floats of scratch one stripe of sh rows takes (bk_stripe, bk_stripe_lod):
  * nslots layers of difference rows, then the stamps' room when drawn with
@@ -473,31 +482,32 @@ BK_FN float bk_stamp_squeeze(int iqx, int iqy, float* ex, float* ey) {
 }
 
 /* Draws the stamp of radius node R and squeeze s, e into slot S (its
- * footprint h and one row and column of zeros about it); B is
- * BK_STAMP_BUILD floats of room. */
-BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, float ey, BK_GLOBAL float* B,
-                          BK_GLOBAL float* S) {
-  const int h = bk_footprint(R), rs = 4 * BK_STAMP_COLS;
-  for (int i = 0; i < (2 * h + 1) * rs; ++i) B[i] = 0.0f;
-  float area = bk_span_area(L, R, s);
-  float c[4] = {area > 1.0e-12f ? 1.0f / area : 0.0f, 0.0f, 0.0f, 0.0f};
-  bk_span_sprite(L, R, s, ex, ey, -h, h, B, rs, BK_STAMP_COLS - 1, (float)(BK_STAMP_H + 1), 0.0f, c, 0);
+ * footprint h and one row and column of zeros about it), one float per
+ * entry straight into the slot's rows. */
+BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, float ey, BK_GLOBAL float* S) {
+  const int h = bk_footprint(R);
   /* one row and column more each side, zero: the other node of a bin reaches
-   * at most that far (bk_stamp_add reads the larger footprint of the two) */
+   * at most that far (bk_stamp_add reads the larger footprint of the two);
+   * the sprite itself stays in columns [H + 1 - h, H + 2 + h] */
   const int e = h + 1 < BK_STAMP_H ? h + 1 : BK_STAMP_H;
   const int j0 = BK_STAMP_H - h > 0 ? BK_STAMP_H - h : 0;
   const int j1 = BK_STAMP_H + 3 + h < BK_STAMP_COLS - 1 ? BK_STAMP_H + 3 + h : BK_STAMP_COLS - 1;
   for (int dy = -e; dy <= e; ++dy) {
     BK_GLOBAL float* o = S + (dy + BK_STAMP_H) * BK_STAMP_COLS;
+    for (int j = j0; j <= j1; ++j) o[j] = 0.0f;
+  }
+  float area = bk_span_area(L, R, s);
+  float c[4] = {area > 1.0e-12f ? 1.0f / area : 0.0f, 0.0f, 0.0f, 0.0f};
+  bk_span_sprite(L, R, s, ex, ey, -h, h, S + (BK_STAMP_H - h) * BK_STAMP_COLS, BK_STAMP_COLS, BK_STAMP_COLS - 1,
+                 (float)(BK_STAMP_H + 1), 0.0f, c, 0, 1);
+  for (int dy = -e; dy <= e; ++dy) {
+    BK_GLOBAL const float* o = S + (dy + BK_STAMP_H) * BK_STAMP_COLS;
     int first = BK_STAMP_COLS, last = -1;
-    for (int j = j0; j <= j1; ++j) {
-      const float v = dy >= -h && dy <= h ? B[(dy + h) * rs + 4 * j] : 0.0f;
-      o[j] = v;
-      if (v != 0.0f) {
+    for (int j = j0; j <= j1; ++j)
+      if (o[j] != 0.0f) {
         if (first > j) first = j;
         last = j;
       }
-    }
     S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H)] = (float)first;
     S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H) + 1] = (float)last;
   }
@@ -529,6 +539,15 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
       for (; j <= je && off + j <= 0; ++j) w += a[j] + t * (b[j] - a[j]);
       bk_st4(bk_ld4(d) + c * w, d);
     }
+    /* four entries' weights at a time (element-wise: the same rounding) */
+    for (; j + 3 <= je; j += 4) {
+      const bk_float4 va = bk_ld4(a + j), w = va + t * (bk_ld4(b + j) - va);
+      BK_GLOBAL float* p = d + 4 * (off + j);
+      bk_st4(bk_ld4(p) + c * bk_e4(w, 0), p);
+      bk_st4(bk_ld4(p + 4) + c * bk_e4(w, 1), p + 4);
+      bk_st4(bk_ld4(p + 8) + c * bk_e4(w, 2), p + 8);
+      bk_st4(bk_ld4(p + 12) + c * bk_e4(w, 3), p + 12);
+    }
     for (; j <= je; ++j) {
       float w = a[j] + t * (b[j] - a[j]);
       BK_GLOBAL float* p = d + 4 * (off + j);
@@ -539,10 +558,10 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
 
 /* One sprite from stamps (bk_stripe: sprite rows [dy0, dy1], D at row dy0,
  * colour cc not yet normalised).  tag[] holds each cache slot's key (-1:
- * empty); stb is the build room, sts the slots. */
+ * empty); sts the slots. */
 BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, float ey, int dy0, int dy1,
                            BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc, int* tag,
-                           BK_GLOBAL float* stb, BK_GLOBAL float* sts) {
+                           BK_GLOBAL float* sts) {
   /* the two radius nodes about |R| and the nearest squeeze-vector node; the
    * keys come from differences and products that are exact or rounded the
    * same on both paths */
@@ -582,7 +601,7 @@ BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, 
     if (tag[slot] != key) {
       float qex, qey;
       float qs = bk_stamp_squeeze(iqx, iqy, &qex, &qey);
-      bk_stamp_build(L, sg * an, qs, qex, qey, stb, S);
+      bk_stamp_build(L, sg * an, qs, qex, qey, S);
       tag[slot] = key;
     }
     st[m] = S;
@@ -754,7 +773,7 @@ BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK
                     &shi[lay[p]]);
       float c[4] = {col[4 * p] * n, col[4 * p + 1] * n, col[4 * p + 2] * n, col[4 * p + 3] * n};
       bk_span_sprite(L, R, geo[4 * p + 1], geo[4 * p + 2], geo[4 * p + 3], dy0, dy1, Dl, rstride, width, cx,
-                     pos[2 * p + 1], c, BK_COARSE_SUBROWS);
+                     pos[2 * p + 1], c, BK_COARSE_SUBROWS, 4);
     }
   }
   for (int l = 0; l < nslots; ++l)
@@ -805,8 +824,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   const int rstride = 4 * (width + 1);
   const int lstride = sh * rstride;
   /* the stamps' room follows the full stripe's difference rows */
-  BK_GLOBAL float* stb = D + nslots * lstride;
-  BK_GLOBAL float* sts = stb + BK_STAMP_BUILD;
+  BK_GLOBAL float* sts = D + nslots * lstride;
   int tag[BK_STAMP_SLOTS];
   if (stamps)
     for (int i = 0; i < BK_STAMP_SLOTS; ++i) tag[i] = -1;
@@ -857,12 +875,12 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       }
       float s = geo[4 * p + 1], ex = geo[4 * p + 2], ey = geo[4 * p + 3];
       if (stamps && bk_fabs(R) >= span_radius && bk_fabs(R) < BK_STAMP_RMAX) {
-        bk_stamp_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, cx, c, tag, stb, sts);
+        bk_stamp_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, cx, c, tag, sts);
         continue;
       }
       if (bk_fabs(R) >= span_radius) {
         for (int k = 0; k < 4; ++k) c[k] *= n;
-        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, (float)cx, 0.0f, c, 0);
+        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, (float)cx, 0.0f, c, 0, 4);
         continue;
       }
       int xa = cx - h < 0 ? 0 : cx - h, xb = cx + h > width - 1 ? width - 1 : cx + h;

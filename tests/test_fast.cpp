@@ -303,7 +303,7 @@ static double span_sum_error(const std::vector<float>& L, float R, float s, floa
   int W = 4 * h + 8, rstride = 4 * (W + 1);
   std::vector<float> D((size_t)(2 * h + 1) * rstride, 0.f);
   float c[4] = {1, 1, 1, 1};
-  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c, 0);
+  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c, 0, 4);
   double tot = 0;
   for (int r = 0; r <= 2 * h; ++r) {
     double a = 0;
@@ -409,10 +409,10 @@ struct StampCase { double l1, energy; };
 StampCase stamp_vs_bands(const std::vector<float>& L, float R, float s, float ex, float ey, int W, int cx,
                          std::vector<int>& tag, std::vector<float>& slots, std::vector<float>* stamped = nullptr) {
   const int h = bk_footprint(R), rs = 4 * (W + 1), rows = 2 * h + 1;
-  std::vector<float> A((size_t)rows * rs, 0.f), B((size_t)rows * rs, 0.f), build(BK_STAMP_BUILD);
+  std::vector<float> A((size_t)rows * rs, 0.f), B((size_t)rows * rs, 0.f);
   float c[4] = {1.f / bk_span_area(L.data(), R, s), 0, 0, 0}, one[4] = {1, 0, 0, 0};
-  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c, 0);
-  bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), build.data(), slots.data());
+  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c, 0, 4);
+  bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), slots.data());
   double d = 0, a = 0, e = 0;
   for (int r = 0; r < rows; ++r) {
     double pa = 0, pb = 0;

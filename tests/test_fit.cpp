@@ -279,7 +279,9 @@ TEST(Fit, PicksTrueFamilyInSeededTrials) {
       EXPECT_EQ(r.res.lens.blades, c.expect_blades) << c.key << " seed " << seed;
     }
     std::printf("[fit] %s: the true family in %d of %d trials\n", c.key, right, nseeds);
-    if (!env_seeds) EXPECT_GE(right, c.min_right) << c.key;
+    if (!env_seeds) {
+      EXPECT_GE(right, c.min_right) << c.key;
+    }
     all_right += right, all_total += nseeds;
   }
   std::printf("[fit] true family: %d of %d trials\n", all_right, all_total);

@@ -246,7 +246,9 @@ TEST(Cli, NanColourIsReportedAndNotSpread) {
   RenderPass o = read_pass(out, {});
   for (size_t i = 0; i < o.rgba.size(); ++i) {
     ASSERT_TRUE(std::isfinite(o.rgba[i])) << i;
-    if (i % 4 < 3) EXPECT_NEAR(o.rgba[i], 0.5f, 0.01f) << "pixel " << i / 4;  // no black square
+    if (i % 4 < 3) {
+      EXPECT_NEAR(o.rgba[i], 0.5f, 0.01f) << "pixel " << i / 4;  // no black square
+    }
   }
 }
 

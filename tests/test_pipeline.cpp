@@ -83,7 +83,9 @@ void write_exr(const std::string& path, const Layout& L, const std::vector<Part>
   ASSERT_TRUE(specs.size() == 1 ? out->open(path, specs[0]) : out->open(path, (int)specs.size(), specs.data()))
       << out->geterror();
   for (size_t p = 0; p < parts.size(); ++p) {
-    if (p > 0) ASSERT_TRUE(out->open(path, specs[p], OIIO::ImageOutput::AppendSubimage)) << out->geterror();
+    if (p > 0) {
+      ASSERT_TRUE(out->open(path, specs[p], OIIO::ImageOutput::AppendSubimage)) << out->geterror();
+    }
     size_t nc = parts[p].chans.size(), n = (size_t)L.w * L.h;
     std::vector<float> buf(n * nc);
     for (size_t i = 0; i < n; ++i)
