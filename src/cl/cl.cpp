@@ -1,5 +1,6 @@
 #include "cl/cl.h"
 
+#include <cstdint>
 #include <cstring>
 
 #include "core/error.h"
@@ -103,6 +104,15 @@ std::unique_ptr<ClRuntime> ClRuntime::create(const std::string& hint, std::strin
   rt->dev_ = pick->d;
   rt->name_ = pick->name;
   clGetDeviceInfo(rt->dev_, CL_DEVICE_MAX_WORK_GROUP_SIZE, sizeof(size_t), &rt->max_wg_, nullptr);
+  cl_bool unified = CL_FALSE;
+  cl_uint align_bits = 0;
+  if (clGetDeviceInfo(rt->dev_, CL_DEVICE_HOST_UNIFIED_MEMORY, sizeof unified, &unified, nullptr) == CL_SUCCESS &&
+      clGetDeviceInfo(rt->dev_, CL_DEVICE_MEM_BASE_ADDR_ALIGN, sizeof align_bits, &align_bits, nullptr) ==
+          CL_SUCCESS &&
+      unified && align_bits >= 8) {
+    rt->unified_ = true;
+    rt->align_ = align_bits / 8;
+  }
   try {
     cl_int e = 0;
     rt->ctx_ = clCreateContext(nullptr, 1, &rt->dev_, nullptr, nullptr, &e);
@@ -141,6 +151,14 @@ cl_mem ClRuntime::buffer(cl_mem_flags flags, size_t bytes, const void* host) {
   cl_int e = 0;
   if (bytes == 0) bytes = 4;
   cl_mem m = clCreateBuffer(ctx_, flags | (host ? CL_MEM_COPY_HOST_PTR : 0), bytes, const_cast<void*>(host), &e);
+  BK_CL(e);
+  return m;
+}
+
+cl_mem ClRuntime::buffer_over(cl_mem_flags flags, size_t bytes, void* host) {
+  if (!host || bytes == 0 || !unified_ || (uintptr_t)host % align_ != 0) return buffer(flags, bytes, host);
+  cl_int e = 0;
+  cl_mem m = clCreateBuffer(ctx_, flags | CL_MEM_USE_HOST_PTR, bytes, host, &e);
   BK_CL(e);
   return m;
 }

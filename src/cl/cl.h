@@ -33,6 +33,14 @@ class ClRuntime {
   size_t max_work_group() const { return max_wg_; }
 
   cl_mem buffer(cl_mem_flags flags, size_t bytes, const void* host = nullptr);
+  // A buffer over `bytes` of host memory that the host leaves untouched while
+  // the buffer lives: on a device that shares the host's memory (PoCL on a
+  // CPU), with `host` aligned to the device's base address alignment, the
+  // kernels use it in place (CL_MEM_USE_HOST_PTR); otherwise it is copied.
+  cl_mem buffer_over(cl_mem_flags flags, size_t bytes, void* host);
+  // the alignment buffer_over needs to use host memory in place (bytes; 0:
+  // it always copies)
+  size_t in_place_alignment() const { return unified_ ? align_ : 0; }
   cl_kernel kernel(const char* name);  // cached; owned by the runtime
 
  private:
@@ -44,6 +52,8 @@ class ClRuntime {
   cl_program prog_ = nullptr;
   std::string name_;
   size_t max_wg_ = 1;
+  bool unified_ = false;  // CL_DEVICE_HOST_UNIFIED_MEMORY
+  size_t align_ = 0;      // CL_DEVICE_MEM_BASE_ADDR_ALIGN, in bytes
   std::vector<std::pair<std::string, cl_kernel>> kernels_;
 };
 

@@ -26,23 +26,12 @@ double now_ms() {
   return duration<double, std::milli>(steady_clock::now().time_since_epoch()).count();
 }
 
-// A coarse level (bokeh_splat.h, "Coarse levels"): the merged particles of
-// the layers drawn at 1/2^v resolution, as a list in row order.
-struct Level {
-  int v = 0, lw = 0, lh = 0, roff = 0, rmax = 0, nslots = 0;
-  std::vector<int> layers;  // the global layers, slot order
-  std::vector<float> col, geo, pos, nrm;
-  std::vector<int> lay, rowstart, rowmax;
-  size_t obase = 0;  // offset of its first layer image in the coarse buffer (floats)
-  size_t fbase = 0;  // offset of its first layer's row flags
-  int nrows() const { return (int)rowstart.size() - 1; }
-};
-
 // An allocator that leaves trivial elements uninitialised where a vector
 // grows without a value (resize(n)): the particle grids and the frame-sized
 // scratch are filled in parallel, and zeroing the grids first took one
 // thread 20-40 ms a 1080p frame.  resize(n, value) and assign still
-// initialise.
+// initialise.  Its blocks start on a page, so an OpenCL device that shares
+// the host's memory reads them in place (ClRuntime::buffer_over).
 template <class T>
 struct NoInit : std::allocator<T> {
   template <class U>
@@ -52,6 +41,9 @@ struct NoInit : std::allocator<T> {
   NoInit() = default;
   template <class U>
   NoInit(const NoInit<U>&) noexcept {}
+  static constexpr std::size_t kAlign = 4096;
+  T* allocate(std::size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(kAlign))); }
+  void deallocate(T* p, std::size_t) noexcept { ::operator delete(p, std::align_val_t(kAlign)); }
   template <class U>
   void construct(U* p) noexcept {
     ::new ((void*)p) U;
@@ -63,6 +55,19 @@ struct NoInit : std::allocator<T> {
 };
 template <class T>
 using GridVec = std::vector<T, NoInit<T>>;
+
+// A coarse level (bokeh_splat.h, "Coarse levels"): the merged particles of
+// the layers drawn at 1/2^v resolution, as a list in row order.
+struct Level {
+  int v = 0, lw = 0, lh = 0, roff = 0, rmax = 0, nslots = 0;
+  std::vector<int> layers;  // the global layers, slot order
+  GridVec<float> col, geo, pos, nrm;
+  GridVec<int> lay;
+  std::vector<int> rowstart, rowmax;
+  size_t obase = 0;  // offset of its first layer image in the coarse buffer (floats)
+  size_t fbase = 0;  // offset of its first layer's row flags
+  int nrows() const { return (int)rowstart.size() - 1; }
+};
 
 struct Particles {
   int w = 0, h = 0, pw = 0, ph = 0, pad = 0, rmax = 0, nlayers = 1, ngrids = 1;
@@ -1505,13 +1510,17 @@ void run_norm(ClRuntime& rt, cl_kernel k, size_t n) {
 void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats& st) {
   const size_t n = (size_t)P.w * P.h, np = (size_t)P.pw * P.ph * P.ngrids;
   double t0 = now_ms();
-  auto ro = [&](const auto& v) {
-    return ClBuffer(rt.buffer(CL_MEM_READ_ONLY, std::max<size_t>(v.size(), 1) * 4, v.empty() ? nullptr : v.data()));
+  // the particles' arrays: read in place where the device shares the host's
+  // memory (the grids are page-aligned GridVecs), copied otherwise; the host
+  // does not touch them until the buffers are released, and what the kernels
+  // write into nrm is not read back
+  auto over = [&](cl_mem_flags f, auto& v) {
+    return ClBuffer(rt.buffer_over(f, std::max<size_t>(v.size(), 1) * 4, v.empty() ? nullptr : (void*)v.data()));
   };
+  auto ro = [&](auto& v) { return over(CL_MEM_READ_ONLY, v); };
   ClBuffer bL(ro(P.L)), bcol(ro(P.col)), bgeo(ro(P.geo)), blay(ro(P.lay)), browmax(ro(P.rowmax)),
       blmeta(ro(P.lmeta));
-  ClBuffer bnrm(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(P.nrm.size(), 1) * 4,
-                          P.nrm.empty() ? nullptr : P.nrm.data()));
+  ClBuffer bnrm(over(CL_MEM_READ_WRITE, P.nrm));
   ClBuffer bout(rt.buffer(CL_MEM_WRITE_ONLY, n * 16));
   ClBuffer blod(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(P.lod_floats, 1) * 4));
   ClBuffer blodflags(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(P.lod_rows, 1) * 4));
@@ -1528,8 +1537,8 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   std::vector<LevelBufs> lb;
   cl_kernel knl = rt.kernel("bk_norm_lod");
   for (Level& Lv : P.levels) {
-    lb.push_back({ro(Lv.col), ro(Lv.geo), ro(Lv.pos), ClBuffer(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(Lv.nrm.size(), 1) * 4, Lv.nrm.empty() ? nullptr : Lv.nrm.data())),
-                  ro(Lv.lay), ro(Lv.rowstart), ro(Lv.rowmax)});
+    lb.push_back({ro(Lv.col), ro(Lv.geo), ro(Lv.pos), over(CL_MEM_READ_WRITE, Lv.nrm), ro(Lv.lay), ro(Lv.rowstart),
+                  ro(Lv.rowmax)});
     LevelBufs& b = lb.back();
     int m = (int)Lv.nrm.size();
     set_arg(knl, 0, sizeof(cl_mem), bL.ptr());
