@@ -1014,17 +1014,50 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   P.geo.resize(4 * np);
   P.nrm.resize(np);
   P.lay.resize(np);
-  parallel_for(P.ph, threads, [&](int gy, int) {
-    for (int gx = 0; gx < P.pw; ++gx) {
-      int x = std::clamp(gx - pad, 0, P.w - 1), y = std::clamp(gy - pad, 0, P.h - 1);
-      size_t s = (size_t)y * P.w + x, p = (size_t)gy * P.pw + gx;
-      const float* c = rgba + 4 * s;
-      for (int k = 0; k < 4; ++k) P.col[4 * p + k] = c[k];
-      set_geometry(P, gx, gy, R[s], &P.geo[4 * p]);
-      P.nrm[p] = valid[s] ? 1.f : 0.f;
-      P.lay[p] = plan.layer_of(R[s]);
-    }
-  });
+  // one particle at (gx, gy), its squeeze and direction given
+  auto put = [&](int gx, int gy, float sq, float ex, float ey) {
+    int x = std::clamp(gx - pad, 0, P.w - 1), y = std::clamp(gy - pad, 0, P.h - 1);
+    size_t s = (size_t)y * P.w + x, p = (size_t)gy * P.pw + gx;
+    const float* c = rgba + 4 * s;
+    for (int k = 0; k < 4; ++k) P.col[4 * p + k] = c[k];
+    float* g = &P.geo[4 * p];
+    g[0] = R[s];
+    g[1] = sq;
+    g[2] = ex;
+    g[3] = ey;
+    P.nrm[p] = valid[s] ? 1.f : 0.f;
+    P.lay[p] = plan.layer_of(R[s]);
+  };
+  if (P.L[BK_L_CX] == 0.5f * (float)P.w && P.L[BK_L_CY] == 0.5f * (float)P.h) {
+    // the optical centre is the frame's: a particle's film offset from it is
+    // exactly the negative of its mirror image's across either axis (both
+    // are multiples of 1/2), so set_geometry would give the mirror image the
+    // same squeeze and the negated direction component, bit for bit; the
+    // squeeze (a power) is taken for a quarter of the grid
+    parallel_for((P.ph + 1) / 2, threads, [&](int gy, int) {
+      const int gy2 = P.ph - 1 - gy;
+      for (int gx = 0; gx < (P.pw + 1) / 2; ++gx) {
+        const int gx2 = P.pw - 1 - gx;
+        float g[4];
+        set_geometry(P, gx, gy, 0.f, g);
+        put(gx, gy, g[1], g[2], g[3]);
+        const bool unsq = g[1] == 1.f;  // without squeeze the direction is fixed (1, 0)
+        if (gx2 != gx) put(gx2, gy, g[1], unsq ? 1.f : -g[2], g[3]);
+        if (gy2 != gy) {
+          put(gx, gy2, g[1], g[2], unsq ? 0.f : -g[3]);
+          if (gx2 != gx) put(gx2, gy2, g[1], unsq ? 1.f : -g[2], unsq ? 0.f : -g[3]);
+        }
+      }
+    });
+  } else {
+    parallel_for(P.ph, threads, [&](int gy, int) {
+      for (int gx = 0; gx < P.pw; ++gx) {
+        float g[4];
+        set_geometry(P, gx, gy, 0.f, g);
+        put(gx, gy, g[1], g[2], g[3]);
+      }
+    });
+  }
   bool any_split = false;
   for (unsigned char v : es.on) any_split |= v != 0;
   if ((fill_hidden && P.nlayers > 1) || any_split)
