@@ -21,6 +21,7 @@
 
 #ifdef __OPENCL_VERSION__
 #define BK_FN inline
+#define BK_FN_INLINE inline
 #define BK_CONST __constant
 #define BK_GLOBAL __global
 #define bk_sqrt sqrt
@@ -44,6 +45,9 @@ typedef float4 bk_float4;
 #include <cmath>
 #include <cstring>
 #define BK_FN static inline
+/* a small function on an inner loop that GCC's size heuristics would leave
+ * out of line (bk_span_add: a call per span cost the coarse levels) */
+#define BK_FN_INLINE static inline __attribute__((always_inline))
 #define BK_CONST
 #define BK_GLOBAL
 #define bk_sqrt std::sqrt

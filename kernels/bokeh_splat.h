@@ -95,7 +95,7 @@ BK_FN void bk_composite(const float* acc, int nlayers, float* out) {
 /* Adds value v over the continuous span [a, b] of a difference row (pixel i
  * covers [i - 0.5, i + 0.5]); coverage at the two ends is fractional.  ch:
  * floats per entry, 4 (colour c) or 1 (a stamp: channel 0 of c only). */
-BK_FN void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, bk_float4 c, float v, int ch) {
+BK_FN_INLINE void bk_span_add(BK_GLOBAL float* D, int width, float a, float b, bk_float4 c, float v, int ch) {
   if (a < -0.5f) a = -0.5f;
   if (b > (float)width - 0.5f) b = (float)width - 0.5f;
   if (!(b > a)) return;
