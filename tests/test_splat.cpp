@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <cstring>
 
+#include "cl/cl.h"
 #include "kernels/bokeh_splat.h"
 #include "test_util.h"
 
@@ -214,6 +215,48 @@ TEST(CpuVsOpenCL, SameImageWithinTolerance) {
       EXPECT_EQ(ebad, 0u) << "exact path";
     }
   }
+}
+
+// ClRuntime::buffer_over (docs/renderer.md, "The two paths"): on a device
+// that shares the host's memory (PoCL on the CPU), an aligned host block is
+// used in place (mapping it gives back the host pointer, and a kernel reads
+// what the host wrote); a misaligned one, or any on a device that does not
+// share memory, is copied, with the same contents.
+TEST(CpuVsOpenCL, UnifiedDeviceReadsAlignedHostMemoryInPlace) {
+  std::string why;
+  auto rt = shared_cl_runtime("", &why);
+  ASSERT_TRUE(rt) << why;
+  const size_t align = rt->in_place_alignment();
+  alignas(4096) static float host[4096];
+  for (int i = 0; i < 4096; ++i) host[i] = 0.5f * (float)i;
+  auto flags = [](cl_mem m) {
+    cl_mem_flags f = 0;
+    clGetMemObjectInfo(m, CL_MEM_FLAGS, sizeof f, &f, nullptr);
+    return f;
+  };
+  auto first = [&](cl_mem m) {  // the buffer's first float, read by the device
+    float v = -1.f;
+    BK_CL(clEnqueueReadBuffer(rt->queue(), m, CL_TRUE, 0, sizeof v, &v, 0, nullptr, nullptr));
+    return v;
+  };
+  ClBuffer a(rt->buffer_over(CL_MEM_READ_ONLY, 2048 * sizeof(float), host));
+  ClBuffer b(rt->buffer_over(CL_MEM_READ_ONLY, 2048 * sizeof(float), host + 1));  // 4 bytes off
+  EXPECT_TRUE(flags(b.get()) & CL_MEM_COPY_HOST_PTR);
+  EXPECT_EQ(first(b.get()), 0.5f);
+  if (align == 0) {  // not a unified device: every block is copied
+    EXPECT_TRUE(flags(a.get()) & CL_MEM_COPY_HOST_PTR) << rt->device_name();
+    return;
+  }
+  ASSERT_EQ(4096 % align, 0u) << "the device asks for more alignment than the test's block has";
+  EXPECT_TRUE(flags(a.get()) & CL_MEM_USE_HOST_PTR) << rt->device_name();
+  cl_int e = 0;
+  void* m = clEnqueueMapBuffer(rt->queue(), a.get(), CL_TRUE, CL_MAP_READ, 0, 2048 * sizeof(float), 0, nullptr,
+                               nullptr, &e);
+  BK_CL(e);
+  EXPECT_EQ(m, (void*)host) << "the device made a copy: " << rt->device_name();
+  BK_CL(clEnqueueUnmapMemObject(rt->queue(), a.get(), m, 0, nullptr, nullptr));
+  BK_CL(clFinish(rt->queue()));
+  EXPECT_EQ(first(a.get()), 0.0f);
 }
 
 TEST(Determinism, RepeatedRendersAreBitIdentical) {

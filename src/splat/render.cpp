@@ -4,7 +4,9 @@
 #include <atomic>
 #include <chrono>
 #include <climits>
+#include <cstdint>
 #include <cmath>
+#include <cstring>
 #include <map>
 #include <mutex>
 #include <thread>
@@ -41,9 +43,22 @@ struct NoInit : std::allocator<T> {
   NoInit() = default;
   template <class U>
   NoInit(const NoInit<U>&) noexcept {}
+  // aligned by hand within a plain block kAlign bytes larger, the block's
+  // address kept just before the data: glibc's aligned allocation asks for
+  // more than the size each time, so a frame's freed blocks never fitted
+  // the next frame's requests and the heap grew (peak +130 MB at 1080p)
   static constexpr std::size_t kAlign = 4096;
-  T* allocate(std::size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(kAlign))); }
-  void deallocate(T* p, std::size_t) noexcept { ::operator delete(p, std::align_val_t(kAlign)); }
+  T* allocate(std::size_t n) {
+    char* raw = static_cast<char*>(::operator new(n * sizeof(T) + kAlign));
+    char* p = raw + (kAlign - (reinterpret_cast<std::uintptr_t>(raw) & (kAlign - 1)));
+    std::memcpy(p - sizeof(char*), &raw, sizeof(char*));  // raw <= p - 16: room for it
+    return reinterpret_cast<T*>(p);
+  }
+  void deallocate(T* p, std::size_t) noexcept {
+    char* raw;
+    std::memcpy(&raw, reinterpret_cast<char*>(p) - sizeof(char*), sizeof(char*));
+    ::operator delete(raw);
+  }
   template <class U>
   void construct(U* p) noexcept {
     ::new ((void*)p) U;
