@@ -445,7 +445,7 @@ BK_FN float bk_span_area(BK_CONST const float* L, float R, float s) {
 /* a slot: the entries, then per row the first and last column that is not
  * zero (as floats; first > last: none), so that an add skips the corners */
 #define BK_STAMP_SLOT (BK_STAMP_SIZE + 2 * BK_STAMP_ROWS)
-#define BK_STAMP_SLOTS 1024 /* direct-mapped; a power of two */
+#define BK_STAMP_SLOTS 4096 /* direct-mapped; a power of two */
 /* floats of scratch the stamps take after a stripe's difference rows */
 #define BK_STAMP_SCRATCH (BK_STAMP_SLOTS * BK_STAMP_SLOT)
 

@@ -474,14 +474,15 @@ TEST(Stamps, MatchTheBandPathPerSprite) {
 }
 
 // A stamp depends only on its nodes, not on which particle made it or what
-// the cache held: a sprite drawn into a cold cache and again after 3000 other
-// sprites have filled and evicted its slots is bit-identical.
+// the cache held: a sprite drawn into a cold cache and again after 3 x
+// BK_STAMP_SLOTS other sprites have filled and evicted its slots is
+// bit-identical.
 TEST(Stamps, ResultDoesNotDependOnTheCache) {
   Lens lens = preset("cats-eye");
   auto L = lens.block(1920, 1080);
   std::vector<int> cold(BK_STAMP_SLOTS, -1), warm(BK_STAMP_SLOTS, -1);
   std::vector<float> s1((size_t)BK_STAMP_SLOTS * BK_STAMP_SLOT), s2 = s1;
-  for (int t = 0; t < 3000; ++t) {
+  for (int t = 0; t < 3 * BK_STAMP_SLOTS; ++t) {
     float R = (t % 2 ? -1.f : 1.f) * (0.5f + 7.4f * (float)((t * 37) % 1000) / 1000.f);
     float px = (float)((t * 131) % 1920), py = (float)((t * 71) % 1080), ex, ey;
     float s = bk_film_squeeze(L.data(), px, py, &ex, &ey);
