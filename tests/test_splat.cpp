@@ -228,7 +228,7 @@ TEST(CpuVsOpenCL, UnifiedDeviceReadsAlignedHostMemoryInPlace) {
   ASSERT_TRUE(rt) << why;
   const size_t align = rt->in_place_alignment();
   alignas(4096) static float host[4096];
-  for (int i = 0; i < 4096; ++i) host[i] = 0.5f * (float)i;
+  for (int i = 0; i < 4096; ++i) host[i] = 1.f + 0.5f * (float)i;
   auto flags = [](cl_mem m) {
     cl_mem_flags f = 0;
     clGetMemObjectInfo(m, CL_MEM_FLAGS, sizeof f, &f, nullptr);
@@ -242,7 +242,7 @@ TEST(CpuVsOpenCL, UnifiedDeviceReadsAlignedHostMemoryInPlace) {
   ClBuffer a(rt->buffer_over(CL_MEM_READ_ONLY, 2048 * sizeof(float), host));
   ClBuffer b(rt->buffer_over(CL_MEM_READ_ONLY, 2048 * sizeof(float), host + 1));  // 4 bytes off
   EXPECT_TRUE(flags(b.get()) & CL_MEM_COPY_HOST_PTR);
-  EXPECT_EQ(first(b.get()), 0.5f);
+  EXPECT_EQ(first(b.get()), 1.5f);
   if (align == 0) {  // not a unified device: every block is copied
     EXPECT_TRUE(flags(a.get()) & CL_MEM_COPY_HOST_PTR) << rt->device_name();
     return;
@@ -256,7 +256,7 @@ TEST(CpuVsOpenCL, UnifiedDeviceReadsAlignedHostMemoryInPlace) {
   EXPECT_EQ(m, (void*)host) << "the device made a copy: " << rt->device_name();
   BK_CL(clEnqueueUnmapMemObject(rt->queue(), a.get(), m, 0, nullptr, nullptr));
   BK_CL(clFinish(rt->queue()));
-  EXPECT_EQ(first(a.get()), 0.0f);
+  EXPECT_EQ(first(a.get()), 1.0f);
 }
 
 TEST(Determinism, RepeatedRendersAreBitIdentical) {

@@ -277,18 +277,13 @@ namespace {
 // alpha and radius, scaled by the own particle's alpha (what it hides).  Grid 1 of the particle arrays holds them.
 constexpr float kFillCap = 2.0f;
 
-// A particle's geometry at padded-grid position (gx, gy): signed radius, and
-// the squeeze and radial direction of its own film position (outside the
-// frame for the padding).  Without squeeze the direction is moot and fixed,
-// so runs of equal sprites share a normalisation.
-void set_geometry(const Particles& P, int gx, int gy, float R, float* geo) {
-  float ex, ey;
-  float sq = bk_film_squeeze(P.L.data(), gx - P.pad + 0.5f, gy - P.pad + 0.5f, &ex, &ey);
-  if (sq == 1.f) { ex = 1.f; ey = 0.f; }
-  geo[0] = R;
-  geo[1] = sq;
-  geo[2] = ex;
-  geo[3] = ey;
+// The squeeze and radial direction (g[0], g[1], g[2]) of the film position
+// of padded-grid particle (gx, gy) (outside the frame for the padding).
+// Without squeeze the direction is moot and fixed, so runs of equal sprites
+// share a normalisation.
+void film_geometry(const Particles& P, int gx, int gy, float* g) {
+  g[0] = bk_film_squeeze(P.L.data(), gx - P.pad + 0.5f, gy - P.pad + 0.5f, &g[1], &g[2]);
+  if (g[0] == 1.f) { g[1] = 1.f; g[2] = 0.f; }
 }
 
 // Edge pixels split between two surfaces (snap_edge_depths).
@@ -748,7 +743,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
         continue;
       }
       for (int k = 0; k < 4; ++k) P.col[4 * p + k] = hc[4 * s + k];
-      // the squeeze is the position's: grid 0's (set_geometry there)
+      // the squeeze is the position's: grid 0's (film_geometry there)
       P.geo[4 * p] = hr[s];
       for (int k = 1; k < 4; ++k) P.geo[4 * p + k] = P.geo[4 * (p - np) + k];
       P.nrm[p] = 1.f;
@@ -1029,7 +1024,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   P.geo.resize(4 * np);
   P.nrm.resize(np);
   P.lay.resize(np);
-  // one particle at (gx, gy), its squeeze and direction given
+  // one particle at (gx, gy), its squeeze and direction given (film_geometry)
   auto put = [&](int gx, int gy, float sq, float ex, float ey) {
     int x = std::clamp(gx - pad, 0, P.w - 1), y = std::clamp(gy - pad, 0, P.h - 1);
     size_t s = (size_t)y * P.w + x, p = (size_t)gy * P.pw + gx;
@@ -1046,30 +1041,30 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   if (P.L[BK_L_CX] == 0.5f * (float)P.w && P.L[BK_L_CY] == 0.5f * (float)P.h) {
     // the optical centre is the frame's: a particle's film offset from it is
     // exactly the negative of its mirror image's across either axis (both
-    // are multiples of 1/2), so set_geometry would give the mirror image the
+    // are multiples of 1/2), so film_geometry would give the mirror image the
     // same squeeze and the negated direction component, bit for bit; the
     // squeeze (a power) is taken for a quarter of the grid
     parallel_for((P.ph + 1) / 2, threads, [&](int gy, int) {
       const int gy2 = P.ph - 1 - gy;
       for (int gx = 0; gx < (P.pw + 1) / 2; ++gx) {
         const int gx2 = P.pw - 1 - gx;
-        float g[4];
-        set_geometry(P, gx, gy, 0.f, g);
-        put(gx, gy, g[1], g[2], g[3]);
-        const bool unsq = g[1] == 1.f;  // without squeeze the direction is fixed (1, 0)
-        if (gx2 != gx) put(gx2, gy, g[1], unsq ? 1.f : -g[2], g[3]);
+        float g[3];
+        film_geometry(P, gx, gy, g);
+        put(gx, gy, g[0], g[1], g[2]);
+        const bool unsq = g[0] == 1.f;  // without squeeze the direction is fixed (1, 0)
+        if (gx2 != gx) put(gx2, gy, g[0], unsq ? 1.f : -g[1], g[2]);
         if (gy2 != gy) {
-          put(gx, gy2, g[1], g[2], unsq ? 0.f : -g[3]);
-          if (gx2 != gx) put(gx2, gy2, g[1], unsq ? 1.f : -g[2], unsq ? 0.f : -g[3]);
+          put(gx, gy2, g[0], g[1], unsq ? 0.f : -g[2]);
+          if (gx2 != gx) put(gx2, gy2, g[0], unsq ? 1.f : -g[1], unsq ? 0.f : -g[2]);
         }
       }
     });
   } else {
     parallel_for(P.ph, threads, [&](int gy, int) {
       for (int gx = 0; gx < P.pw; ++gx) {
-        float g[4];
-        set_geometry(P, gx, gy, 0.f, g);
-        put(gx, gy, g[1], g[2], g[3]);
+        float g[3];
+        film_geometry(P, gx, gy, g);
+        put(gx, gy, g[0], g[1], g[2]);
       }
     });
   }
