@@ -41,6 +41,14 @@ typedef float4 bk_float4;
 #define bk_ld4(p) vload4(0, (p))
 #define bk_st4(v, p) vstore4((v), 0, (p))
 #define bk_e4(v, k) ((k) == 0 ? (v).s0 : (k) == 1 ? (v).s1 : (k) == 2 ? (v).s2 : (v).s3)
+/* two pixels' four floats as one value (bk_stamp_add): where the target has
+ * 8-wide SIMD one add for two pixels; element-wise like bk_float4 */
+typedef float8 bk_float8;
+#define bk_f8(lo, hi) ((float8)((lo), (hi)))
+#define bk_ld8(p) vload8(0, (p))
+#define bk_st8(v, p) vstore8((v), 0, (p))
+/* (v[i] x 4, v[j] x 4) */
+#define bk_pair8(v, i, j) ((float8)((float4)(bk_e4(v, i)), (float4)(bk_e4(v, j))))
 #else
 #include <cmath>
 #include <cstring>
@@ -64,6 +72,14 @@ static inline bk_float4 bk_f4(float a, float b, float c, float d) { bk_float4 v 
 static inline bk_float4 bk_ld4(const float* p) { bk_float4 v; std::memcpy(&v, p, sizeof v); return v; }
 static inline void bk_st4(bk_float4 v, float* p) { std::memcpy(p, &v, sizeof v); }
 #define bk_e4(v, k) ((v)[k])
+/* (macros, not functions: a function returning 32 bytes of vector would
+ * have an ABI that depends on the target) */
+typedef float bk_float8 __attribute__((vector_size(32)));
+typedef float bk_float8_u __attribute__((vector_size(32), aligned(4), may_alias)); /* unaligned access */
+#define bk_f8(lo, hi) __builtin_shufflevector((lo), (hi), 0, 1, 2, 3, 4, 5, 6, 7)
+#define bk_ld8(p) (*(const bk_float8_u*)(p))
+#define bk_st8(v, p) (*(bk_float8_u*)(p) = (v))
+#define bk_pair8(v, i, j) __builtin_shufflevector((v), (v), i, i, i, i, j, j, j, j)
 #endif
 
 #define BK_PI 3.14159265358979323846f

@@ -521,6 +521,7 @@ BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, f
 BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, float t, int h, int dy0, int dy1,
                         BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc) {
   const bk_float4 c = bk_f4(cc[0], cc[1], cc[2], cc[3]);
+  const bk_float8 c2 = bk_f8(c, c);
   const int off = cx - (BK_STAMP_H + 1);
   int ja = BK_STAMP_H + 1 - h, jb = BK_STAMP_H + 2 + h;
   if (off + jb > width) jb = width - off;
@@ -543,10 +544,8 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
     for (; j + 3 <= je; j += 4) {
       const bk_float4 va = bk_ld4(a + j), w = va + t * (bk_ld4(b + j) - va);
       BK_GLOBAL float* p = d + 4 * (off + j);
-      bk_st4(bk_ld4(p) + c * bk_e4(w, 0), p);
-      bk_st4(bk_ld4(p + 4) + c * bk_e4(w, 1), p + 4);
-      bk_st4(bk_ld4(p + 8) + c * bk_e4(w, 2), p + 8);
-      bk_st4(bk_ld4(p + 12) + c * bk_e4(w, 3), p + 12);
+      bk_st8(bk_ld8(p) + c2 * bk_pair8(w, 0, 1), p);
+      bk_st8(bk_ld8(p + 8) + c2 * bk_pair8(w, 2, 3), p + 8);
     }
     for (; j <= je; ++j) {
       float w = a[j] + t * (b[j] - a[j]);

@@ -545,3 +545,39 @@ TEST(Stamps, FramesMatchTheBandPath) {
     EXPECT_NEAR(channel_sum(a, 0) / channel_sum(b, 0), 1.0, 1e-4) << "R " << R;
   }
 }
+
+// The C++ path's stripes built for AVX2 (render.cpp, stripe_avx2) against
+// the baseline x86-64 build: the same element-wise operations, so the same
+// bytes, on the textured scene through the cat's-eye lens (stamps, spans,
+// coarse levels, highlights) and on the golden point lights at every level.
+TEST(CpuPath, Avx2BuildMatchesBaseline) {
+#if defined(__x86_64__) && defined(__GNUC__)
+  if (!__builtin_cpu_supports("avx2")) GTEST_SKIP() << "this processor has no AVX2: only the baseline build runs";
+#else
+  GTEST_SKIP() << "no AVX2 build on this architecture";
+#endif
+  Camera cam = bt::artist_camera(2.0, 100.0);
+  cam.max_radius = 60;
+  Lens l = preset("cats-eye");
+  auto run = [&](const bt::Frame& f, float detail, bool avx2, RenderStats* st) {
+    RenderOptions o;
+    o.detail = detail;
+    o.cpu_avx2 = avx2;
+    o.path = RenderOptions::Path::Cpu;
+    return render_frame(f.input(), cam, l, o, st);
+  };
+  bt::Frame tex = textured(192, 144, cam);
+  for (float detail : {0.f, RenderOptions{}.detail}) {
+    RenderStats sa, sb;
+    auto a = run(tex, detail, true, &sa), b = run(tex, detail, false, &sb);
+    EXPECT_NE(sa.path.find("avx2"), std::string::npos) << sa.path;
+    EXPECT_EQ(sb.path.find("avx2"), std::string::npos) << sb.path;
+    ASSERT_EQ(a.size(), b.size());
+    EXPECT_EQ(0, std::memcmp(a.data(), b.data(), a.size() * sizeof(float))) << "detail " << detail;
+  }
+  for (float R : {1.3f, -5.5f, 12.f, -30.f, 55.f}) {
+    bt::Frame f = light(160, 120, cam, 70, 50, R, 50.f);
+    auto a = run(f, RenderOptions{}.detail, true, nullptr), b = run(f, RenderOptions{}.detail, false, nullptr);
+    EXPECT_EQ(0, std::memcmp(a.data(), b.data(), a.size() * sizeof(float))) << "R " << R;
+  }
+}

@@ -1456,7 +1456,55 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
 
 constexpr int kStripe = 32;
 
-void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats& st) {
+// The C++ path's two stripe functions, each with everything it calls inlined
+// (flatten), built twice on x86-64: for any x86-64 and for AVX2, chosen per
+// frame (RenderOptions::cpu_avx2 and the processor; the path's name says
+// which).  The two do the same element-wise operations (no FMA:
+// -ffp-contract=off, and no fma target), so they give the same bytes
+// (CpuPath.Avx2BuildMatchesBaseline); with AVX2 the stamps' adds take two
+// pixels per operation (bk_stamp_add, bk_float8).
+#define BK_STRIPE_BODY                                                                                              \
+  {                                                                                                                 \
+    bk_stripe(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.rowmax.data(), P.pw, P.ph,       \
+              P.pad, P.ngrids, P.w, P.h, P.nslots, P.nlayers, P.ncoarse, P.lmeta.data(), lod, lodflags, P.rmax,     \
+              P.span_radius, P.stamps, y0, kStripe, D, out);                                                       \
+  }
+#define BK_STRIPE_LOD_BODY                                                                                          \
+  {                                                                                                                 \
+    bk_stripe_lod(P.L.data(), Lv.col.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), Lv.lay.data(),            \
+                  Lv.rowstart.data(), Lv.rowmax.data(), Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax,       \
+                  1.f / (float)(1 << (2 * Lv.v)), y0, kStripe, D, lod + Lv.obase, flags + Lv.fbase);               \
+  }
+
+__attribute__((flatten, noinline)) void stripe_base(const Particles& P, const float* lod, const int* lodflags,
+                                                    int y0, float* D, float* out) BK_STRIPE_BODY
+__attribute__((flatten, noinline)) void stripe_lod_base(const Particles& P, const Level& Lv, int y0, float* D,
+                                                        float* lod, int* flags) BK_STRIPE_LOD_BODY
+#if defined(__x86_64__) && defined(__GNUC__)
+#define BK_HAVE_AVX2_BUILD 1
+__attribute__((target("avx2"), flatten, noinline)) void stripe_avx2(const Particles& P, const float* lod,
+                                                                    const int* lodflags, int y0, float* D,
+                                                                    float* out) BK_STRIPE_BODY
+__attribute__((target("avx2"), flatten, noinline)) void stripe_lod_avx2(const Particles& P, const Level& Lv, int y0,
+                                                                        float* D, float* lod,
+                                                                        int* flags) BK_STRIPE_LOD_BODY
+#endif
+#undef BK_STRIPE_BODY
+#undef BK_STRIPE_LOD_BODY
+
+// Whether this processor runs the AVX2 build (and the build has one).
+bool cpu_has_avx2() {
+#ifdef BK_HAVE_AVX2_BUILD
+  return __builtin_cpu_supports("avx2");
+#else
+  return false;
+#endif
+}
+
+void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, RenderStats& st) {
+#ifndef BK_HAVE_AVX2_BUILD
+  avx2 = false;
+#endif
   const int n = P.pw * P.ph * P.ngrids;
   double t0 = now_ms();
   parallel_for((n + 4095) / 4096, threads, [&](int chunk, int) {
@@ -1491,12 +1539,14 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
     const Level& Lv = P.levels[lod_tasks[task].first];
     const int si = lod_tasks[task].second;
     const size_t scratch = bk_stripe_scratch(Lv.nslots, kStripe, Lv.lw, 0);
-    const float scale = 1.f / (float)(1 << (2 * Lv.v));
     auto& D = bufs[worker];
     if (D.size() < scratch) D.resize(scratch);
-    bk_stripe_lod(P.L.data(), Lv.col.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), Lv.lay.data(),
-                  Lv.rowstart.data(), Lv.rowmax.data(), Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax,
-                  scale, si * kStripe, kStripe, D.data(), lod.data() + Lv.obase, lodflags.data() + Lv.fbase);
+#ifdef BK_HAVE_AVX2_BUILD
+    if (avx2) {
+      stripe_lod_avx2(P, Lv, si * kStripe, D.data(), lod.data(), lodflags.data());
+    } else
+#endif
+      stripe_lod_base(P, Lv, si * kStripe, D.data(), lod.data(), lodflags.data());
     prog.update(++done);
   });
   double t2 = now_ms();
@@ -1505,10 +1555,12 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, RenderStats&
   parallel_for(nstripes, threads, [&](int si, int worker) {
     auto& D = bufs[worker];
     if (D.size() < scratch) D.resize(scratch);
-    bk_stripe(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.rowmax.data(), P.pw, P.ph,
-              P.pad, P.ngrids, P.w, P.h, P.nslots, P.nlayers, P.ncoarse, P.lmeta.data(), lod.data(), lodflags.data(),
-              P.rmax, P.span_radius, P.stamps,
-              si * kStripe, kStripe, D.data(), out.data());
+#ifdef BK_HAVE_AVX2_BUILD
+    if (avx2) {
+      stripe_avx2(P, lod.data(), lodflags.data(), si * kStripe, D.data(), out.data());
+    } else
+#endif
+      stripe_base(P, lod.data(), lodflags.data(), si * kStripe, D.data(), out.data());
     prog.update(++done);
   });
   prog.finish();
@@ -1747,8 +1799,9 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
     render_cl(*rt, P, out, st);
   } else {
     int th = thread_count(opt.threads);
-    st.path = "cpu (" + std::to_string(th) + " threads)";
-    render_cpu(P, out, th, st);
+    const bool avx2 = opt.cpu_avx2 && cpu_has_avx2();
+    st.path = "cpu (" + std::to_string(th) + " threads" + (avx2 ? ", avx2" : "") + ")";
+    render_cpu(P, out, th, avx2, st);
   }
   st.ms_total = now_ms() - t0;
   if (stats_out) *stats_out = st;

@@ -75,6 +75,9 @@ struct RenderOptions {
   // default: against the ray-traced references it measures no better
   // (docs/renderer.md); false: each particle belongs to exactly one layer.
   bool soft_layers = false;
+  // CPU path: run the stripes' code built for AVX2 where the processor has
+  // it (the same bytes as the baseline x86-64 build, which false forces).
+  bool cpu_avx2 = true;
 };
 
 struct RenderStats {
