@@ -41,6 +41,9 @@ typedef float4 bk_float4;
 #define bk_ld4(p) vload4(0, (p))
 #define bk_st4(v, p) vstore4((v), 0, (p))
 #define bk_e4(v, k) ((k) == 0 ? (v).s0 : (k) == 1 ? (v).s1 : (k) == 2 ? (v).s2 : (v).s3)
+/* an int kept in a float buffer, bit for bit */
+#define bk_int_bits(x) as_int(x)
+#define bk_bits_int(i) as_float(i)
 /* two pixels' four floats as one value (bk_stamp_add): where the target has
  * 8-wide SIMD one add for two pixels; element-wise like bk_float4 */
 typedef float8 bk_float8;
@@ -49,6 +52,8 @@ typedef float8 bk_float8;
 #define bk_st8(v, p) vstore8((v), 0, (p))
 /* (v[i] x 4, v[j] x 4) */
 #define bk_pair8(v, i, j) ((float8)((float4)(bk_e4(v, i)), (float4)(bk_e4(v, j))))
+/* (a x 4, b x 4) */
+#define bk_two8(a, b) ((float8)((float4)(a), (float4)(b)))
 #else
 #include <cmath>
 #include <cstring>
@@ -72,6 +77,8 @@ static inline bk_float4 bk_f4(float a, float b, float c, float d) { bk_float4 v 
 static inline bk_float4 bk_ld4(const float* p) { bk_float4 v; std::memcpy(&v, p, sizeof v); return v; }
 static inline void bk_st4(bk_float4 v, float* p) { std::memcpy(p, &v, sizeof v); }
 #define bk_e4(v, k) ((v)[k])
+static inline int bk_int_bits(float x) { int i; std::memcpy(&i, &x, sizeof i); return i; }
+static inline float bk_bits_int(int i) { float x; std::memcpy(&x, &i, sizeof x); return x; }
 /* (macros, not functions: a function returning 32 bytes of vector would
  * have an ABI that depends on the target) */
 typedef float bk_float8 __attribute__((vector_size(32)));
@@ -80,6 +87,7 @@ typedef float bk_float8_u __attribute__((vector_size(32), aligned(4), may_alias)
 #define bk_ld8(p) (*(const bk_float8_u*)(p))
 #define bk_st8(v, p) (*(bk_float8_u*)(p) = (v))
 #define bk_pair8(v, i, j) __builtin_shufflevector((v), (v), i, i, i, i, j, j, j, j)
+#define bk_two8(a, b) (bk_float8){(a), (a), (a), (a), (b), (b), (b), (b)}
 #endif
 
 #define BK_PI 3.14159265358979323846f

@@ -443,7 +443,8 @@ BK_FN float bk_span_area(BK_CONST const float* L, float R, float s) {
 #define BK_STAMP_COLS (2 * BK_STAMP_H + 3) /* difference entries; centre column BK_STAMP_H + 1 */
 #define BK_STAMP_SIZE (BK_STAMP_ROWS * BK_STAMP_COLS)
 /* a slot: the entries, then per row the first and last column that is not
- * zero (as floats; first > last: none), so that an add skips the corners */
+ * zero (ints, their bits stored in the float slot: bk_bits_int; first >
+ * last: none), so that an add skips the corners */
 #define BK_STAMP_SLOT (BK_STAMP_SIZE + 2 * BK_STAMP_ROWS)
 #define BK_STAMP_SLOTS 4096 /* direct-mapped; a power of two */
 /* floats of scratch the stamps take after a stripe's difference rows */
@@ -508,8 +509,8 @@ BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, f
         if (first > j) first = j;
         last = j;
       }
-    S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H)] = (float)first;
-    S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H) + 1] = (float)last;
+    S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H)] = bk_bits_int(first);
+    S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H) + 1] = bk_bits_int(last);
   }
 }
 
@@ -532,7 +533,8 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
     /* the columns where either stamp is not zero (the rest add nothing) */
     BK_GLOBAL const float* ea = A + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
     BK_GLOBAL const float* eb = Bs + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
-    const int f = (int)(ea[0] < eb[0] ? ea[0] : eb[0]), l = (int)(ea[1] > eb[1] ? ea[1] : eb[1]);
+    const int fa = bk_int_bits(ea[0]), fb = bk_int_bits(eb[0]), la = bk_int_bits(ea[1]), lb = bk_int_bits(eb[1]);
+    const int f = fa < fb ? fa : fb, l = la > lb ? la : lb;
     int j = ja > f ? ja : f;
     const int je = jb < l ? jb : l;
     if (off + j < 0) {
@@ -540,14 +542,21 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
       for (; j <= je && off + j <= 0; ++j) w += a[j] + t * (b[j] - a[j]);
       bk_st4(bk_ld4(d) + c * w, d);
     }
-    /* four entries' weights at a time (element-wise: the same rounding) */
+    /* four entries' weights at a time, then two, then one (element-wise: the
+     * same rounding) */
     for (; j + 3 <= je; j += 4) {
       const bk_float4 va = bk_ld4(a + j), w = va + t * (bk_ld4(b + j) - va);
       BK_GLOBAL float* p = d + 4 * (off + j);
       bk_st8(bk_ld8(p) + c2 * bk_pair8(w, 0, 1), p);
       bk_st8(bk_ld8(p + 8) + c2 * bk_pair8(w, 2, 3), p + 8);
     }
-    for (; j <= je; ++j) {
+    if (j + 1 <= je) {
+      const float w0 = a[j] + t * (b[j] - a[j]), w1 = a[j + 1] + t * (b[j + 1] - a[j + 1]);
+      BK_GLOBAL float* p = d + 4 * (off + j);
+      bk_st8(bk_ld8(p) + c2 * bk_two8(w0, w1), p);
+      j += 2;
+    }
+    if (j <= je) {
       float w = a[j] + t * (b[j] - a[j]);
       BK_GLOBAL float* p = d + 4 * (off + j);
       bk_st4(bk_ld4(p) + c * w, p);
