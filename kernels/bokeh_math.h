@@ -42,8 +42,8 @@ typedef float4 bk_float4;
 #define bk_st4(v, p) vstore4((v), 0, (p))
 #define bk_e4(v, k) ((k) == 0 ? (v).s0 : (k) == 1 ? (v).s1 : (k) == 2 ? (v).s2 : (v).s3)
 /* an int kept in a float buffer, bit for bit */
-#define bk_int_bits(x) as_int(x)
-#define bk_bits_int(i) as_float(i)
+#define bk_float_as_int(x) as_int(x)
+#define bk_int_as_float(i) as_float(i)
 /* two pixels' four floats as one value (bk_stamp_add): where the target has
  * 8-wide SIMD one add for two pixels; element-wise like bk_float4 */
 typedef float8 bk_float8;
@@ -77,8 +77,8 @@ static inline bk_float4 bk_f4(float a, float b, float c, float d) { bk_float4 v 
 static inline bk_float4 bk_ld4(const float* p) { bk_float4 v; std::memcpy(&v, p, sizeof v); return v; }
 static inline void bk_st4(bk_float4 v, float* p) { std::memcpy(p, &v, sizeof v); }
 #define bk_e4(v, k) ((v)[k])
-static inline int bk_int_bits(float x) { int i; std::memcpy(&i, &x, sizeof i); return i; }
-static inline float bk_bits_int(int i) { float x; std::memcpy(&x, &i, sizeof x); return x; }
+static inline int bk_float_as_int(float x) { int i; std::memcpy(&i, &x, sizeof i); return i; }
+static inline float bk_int_as_float(int i) { float x; std::memcpy(&x, &i, sizeof x); return x; }
 /* (macros, not functions: a function returning 32 bytes of vector would
  * have an ABI that depends on the target) */
 typedef float bk_float8 __attribute__((vector_size(32)));

@@ -443,7 +443,7 @@ BK_FN float bk_span_area(BK_CONST const float* L, float R, float s) {
 #define BK_STAMP_COLS (2 * BK_STAMP_H + 3) /* difference entries; centre column BK_STAMP_H + 1 */
 #define BK_STAMP_SIZE (BK_STAMP_ROWS * BK_STAMP_COLS)
 /* a slot: the entries, then per row the first and last column that is not
- * zero (ints, their bits stored in the float slot: bk_bits_int; first >
+ * zero (ints, their bits stored in the float slot: bk_int_as_float; first >
  * last: none), so that an add skips the corners */
 #define BK_STAMP_SLOT (BK_STAMP_SIZE + 2 * BK_STAMP_ROWS)
 #define BK_STAMP_SLOTS 4096 /* direct-mapped; a power of two */
@@ -509,8 +509,8 @@ BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, f
         if (first > j) first = j;
         last = j;
       }
-    S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H)] = bk_bits_int(first);
-    S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H) + 1] = bk_bits_int(last);
+    S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H)] = bk_int_as_float(first);
+    S[BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H) + 1] = bk_int_as_float(last);
   }
 }
 
@@ -533,7 +533,8 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
     /* the columns where either stamp is not zero (the rest add nothing) */
     BK_GLOBAL const float* ea = A + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
     BK_GLOBAL const float* eb = Bs + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
-    const int fa = bk_int_bits(ea[0]), fb = bk_int_bits(eb[0]), la = bk_int_bits(ea[1]), lb = bk_int_bits(eb[1]);
+    const int fa = bk_float_as_int(ea[0]), fb = bk_float_as_int(eb[0]);
+    const int la = bk_float_as_int(ea[1]), lb = bk_float_as_int(eb[1]);
     const int f = fa < fb ? fa : fb, l = la > lb ? la : lb;
     int j = ja > f ? ja : f;
     const int je = jb < l ? jb : l;
