@@ -551,11 +551,7 @@ TEST(Stamps, FramesMatchTheBandPath) {
 // bytes, on the textured scene through the cat's-eye lens (stamps, spans,
 // coarse levels, highlights) and on the golden point lights at every level.
 TEST(CpuPath, Avx2BuildMatchesBaseline) {
-#if defined(__x86_64__) && defined(__GNUC__)
-  if (!__builtin_cpu_supports("avx2")) GTEST_SKIP() << "this processor has no AVX2: only the baseline build runs";
-#else
-  GTEST_SKIP() << "no AVX2 build on this architecture";
-#endif
+  if (!cpu_avx2_available()) GTEST_SKIP() << "no AVX2 build, or this processor has no AVX2: only the baseline runs";
   Camera cam = bt::artist_camera(2.0, 100.0);
   cam.max_radius = 60;
   Lens l = preset("cats-eye");

@@ -1457,54 +1457,54 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
 constexpr int kStripe = 32;
 
 // The C++ path's two stripe functions, each with everything it calls inlined
-// (flatten), built twice on x86-64: for any x86-64 and for AVX2, chosen per
-// frame (RenderOptions::cpu_avx2 and the processor; the path's name says
-// which).  The two do the same element-wise operations (no FMA:
+// (flatten), built twice: for any x86-64 and, on x86-64, for AVX2, chosen per
+// frame (RenderOptions::cpu_avx2 and cpu_avx2_available(); the path's name
+// says which).  The two do the same element-wise operations (no FMA:
 // -ffp-contract=off, and no fma target), so they give the same bytes
 // (CpuPath.Avx2BuildMatchesBaseline); with AVX2 the stamps' adds take two
-// pixels per operation (bk_stamp_add, bk_float8).
-#define BK_STRIPE_BODY                                                                                              \
-  {                                                                                                                 \
-    bk_stripe(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.rowmax.data(), P.pw, P.ph,       \
-              P.pad, P.ngrids, P.w, P.h, P.nslots, P.nlayers, P.ncoarse, P.lmeta.data(), lod, lodflags, P.rmax,     \
-              P.span_radius, P.stamps, y0, kStripe, D, out);                                                       \
-  }
-#define BK_STRIPE_LOD_BODY                                                                                          \
-  {                                                                                                                 \
-    bk_stripe_lod(P.L.data(), Lv.col.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), Lv.lay.data(),            \
-                  Lv.rowstart.data(), Lv.rowmax.data(), Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax,       \
-                  1.f / (float)(1 << (2 * Lv.v)), y0, kStripe, D, lod + Lv.obase, flags + Lv.fbase);               \
-  }
-
-__attribute__((flatten, noinline)) void stripe_base(const Particles& P, const float* lod, const int* lodflags,
-                                                    int y0, float* D, float* out) BK_STRIPE_BODY
-__attribute__((flatten, noinline)) void stripe_lod_base(const Particles& P, const Level& Lv, int y0, float* D,
-                                                        float* lod, int* flags) BK_STRIPE_LOD_BODY
+// pixels per operation (bk_stamp_add, bk_float8).  Elsewhere the "AVX2" pair
+// is a second baseline build that never runs.
 #if defined(__x86_64__) && defined(__GNUC__)
 #define BK_HAVE_AVX2_BUILD 1
-__attribute__((target("avx2"), flatten, noinline)) void stripe_avx2(const Particles& P, const float* lod,
-                                                                    const int* lodflags, int y0, float* D,
-                                                                    float* out) BK_STRIPE_BODY
-__attribute__((target("avx2"), flatten, noinline)) void stripe_lod_avx2(const Particles& P, const Level& Lv, int y0,
-                                                                        float* D, float* lod,
-                                                                        int* flags) BK_STRIPE_LOD_BODY
-#endif
-#undef BK_STRIPE_BODY
-#undef BK_STRIPE_LOD_BODY
-
-// Whether this processor runs the AVX2 build (and the build has one).
-bool cpu_has_avx2() {
-#ifdef BK_HAVE_AVX2_BUILD
-  return __builtin_cpu_supports("avx2");
+#define BK_AVX2_TARGET __attribute__((target("avx2")))
 #else
-  return false;
+#define BK_AVX2_TARGET
 #endif
+
+inline void stripe_call(const Particles& P, const float* lod, const int* lodflags, int y0, float* D, float* out) {
+  bk_stripe(P.L.data(), P.col.data(), P.geo.data(), P.nrm.data(), P.lay.data(), P.rowmax.data(), P.pw, P.ph, P.pad,
+            P.ngrids, P.w, P.h, P.nslots, P.nlayers, P.ncoarse, P.lmeta.data(), lod, lodflags, P.rmax, P.span_radius,
+            P.stamps, y0, kStripe, D, out);
+}
+inline void stripe_lod_call(const Particles& P, const Level& Lv, int y0, float* D, float* lod, int* flags) {
+  bk_stripe_lod(P.L.data(), Lv.col.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), Lv.lay.data(),
+                Lv.rowstart.data(), Lv.rowmax.data(), Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax,
+                1.f / (float)(1 << (2 * Lv.v)), y0, kStripe, D, lod + Lv.obase, flags + Lv.fbase);
+}
+using StripeFn = void (*)(const Particles&, const float*, const int*, int, float*, float*);
+using StripeLodFn = void (*)(const Particles&, const Level&, int, float*, float*, int*);
+
+__attribute__((flatten, noinline)) void stripe_base(const Particles& P, const float* lod, const int* lodflags,
+                                                    int y0, float* D, float* out) {
+  stripe_call(P, lod, lodflags, y0, D, out);
+}
+__attribute__((flatten, noinline)) void stripe_lod_base(const Particles& P, const Level& Lv, int y0, float* D,
+                                                        float* lod, int* flags) {
+  stripe_lod_call(P, Lv, y0, D, lod, flags);
+}
+BK_AVX2_TARGET __attribute__((flatten, noinline)) void stripe_avx2(const Particles& P, const float* lod,
+                                                                   const int* lodflags, int y0, float* D,
+                                                                   float* out) {
+  stripe_call(P, lod, lodflags, y0, D, out);
+}
+BK_AVX2_TARGET __attribute__((flatten, noinline)) void stripe_lod_avx2(const Particles& P, const Level& Lv, int y0,
+                                                                       float* D, float* lod, int* flags) {
+  stripe_lod_call(P, Lv, y0, D, lod, flags);
 }
 
 void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, RenderStats& st) {
-#ifndef BK_HAVE_AVX2_BUILD
-  avx2 = false;
-#endif
+  const StripeFn stripe = avx2 ? stripe_avx2 : stripe_base;
+  const StripeLodFn stripe_lod = avx2 ? stripe_lod_avx2 : stripe_lod_base;
   const int n = P.pw * P.ph * P.ngrids;
   double t0 = now_ms();
   parallel_for((n + 4095) / 4096, threads, [&](int chunk, int) {
@@ -1541,12 +1541,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
     const size_t scratch = bk_stripe_scratch(Lv.nslots, kStripe, Lv.lw, 0);
     auto& D = bufs[worker];
     if (D.size() < scratch) D.resize(scratch);
-#ifdef BK_HAVE_AVX2_BUILD
-    if (avx2) {
-      stripe_lod_avx2(P, Lv, si * kStripe, D.data(), lod.data(), lodflags.data());
-    } else
-#endif
-      stripe_lod_base(P, Lv, si * kStripe, D.data(), lod.data(), lodflags.data());
+    stripe_lod(P, Lv, si * kStripe, D.data(), lod.data(), lodflags.data());
     prog.update(++done);
   });
   double t2 = now_ms();
@@ -1555,12 +1550,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   parallel_for(nstripes, threads, [&](int si, int worker) {
     auto& D = bufs[worker];
     if (D.size() < scratch) D.resize(scratch);
-#ifdef BK_HAVE_AVX2_BUILD
-    if (avx2) {
-      stripe_avx2(P, lod.data(), lodflags.data(), si * kStripe, D.data(), out.data());
-    } else
-#endif
-      stripe_base(P, lod.data(), lodflags.data(), si * kStripe, D.data(), out.data());
+    stripe(P, lod.data(), lodflags.data(), si * kStripe, D.data(), out.data());
     prog.update(++done);
   });
   prog.finish();
@@ -1724,6 +1714,14 @@ std::shared_ptr<ClRuntime> shared_cl_runtime(const std::string& device, std::str
   return sp;
 }
 
+bool cpu_avx2_available() {
+#ifdef BK_HAVE_AVX2_BUILD
+  return __builtin_cpu_supports("avx2");
+#else
+  return false;
+#endif
+}
+
 std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const Lens& lens,
                                 const RenderOptions& opt, RenderStats* stats_out, GuideCache* cache) {
   RenderStats st;
@@ -1799,7 +1797,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
     render_cl(*rt, P, out, st);
   } else {
     int th = thread_count(opt.threads);
-    const bool avx2 = opt.cpu_avx2 && cpu_has_avx2();
+    const bool avx2 = opt.cpu_avx2 && cpu_avx2_available();
     st.path = "cpu (" + std::to_string(th) + " threads" + (avx2 ? ", avx2" : "") + ")";
     render_cpu(P, out, th, avx2, st);
   }

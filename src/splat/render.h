@@ -144,6 +144,10 @@ struct GuideCache {
   int reused = 0;          // renders that took them from here
 };
 
+// Whether the CPU path has a build for AVX2 and this processor runs it
+// (RenderOptions::cpu_avx2).
+bool cpu_avx2_available();
+
 // Renders; returns RGBA (width * height * 4).  Throws bokeh::Error.
 std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const Lens& lens,
                                 const RenderOptions& opt, RenderStats* stats = nullptr,
