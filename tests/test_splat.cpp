@@ -315,6 +315,18 @@ TEST(Layers, CountFollowsDepthClusters) {
   EXPECT_LE(ramp.count(), 16);
   for (int i = 1; i < 1000; ++i) EXPECT_LE(ramp.layer_of(R[i - 1]), ramp.layer_of(R[i]));  // front to back
   EXPECT_EQ(plan_layers(R, valid, 1).count(), 1);
+  // layer_of: the first layer whose upper bound is above R (the last one
+  // for R above them all, infinite or NaN), bounds and their neighbours included
+  std::vector<float> probe = {-INFINITY, -1e9f, 1e9f, INFINITY, NAN};
+  for (float u : ramp.upper)
+    if (std::isfinite(u)) probe.insert(probe.end(), {u, std::nextafter(u, -INFINITY), std::nextafter(u, INFINITY)});
+  for (int i = 0; i < 1000; ++i) probe.push_back(R[i]);
+  for (float r : probe) {
+    int scan = ramp.count() - 1;
+    for (int l = 0; l + 1 < ramp.count(); ++l)
+      if (r < ramp.upper[l]) { scan = l; break; }
+    EXPECT_EQ(ramp.layer_of(r), scan) << "R = " << r;
+  }
 }
 
 // A blurred foreground square over a sharp background: inside the square's

@@ -163,10 +163,14 @@ void parallel_for(int n, int threads, F&& f) {
 // 0.76x the hard layers' at 0.15 / 0.25 / 0.4 (docs/renderer.md).
 constexpr float kZoneFraction = 0.25f;
 
+// The first layer whose upper bound is above R (the last for R above them
+// all, or NaN): upper is strictly increasing (plan_layers), so a binary
+// search gives the same layer as a scan from the front; it runs for every
+// particle several times a frame, and the scan cost ~70 instructions a call
+// at 16 layers.
 int LayerPlan::layer_of(float R) const {
-  for (int l = 0; l < (int)upper.size() - 1; ++l)
-    if (R < upper[l]) return l;
-  return (int)upper.size() - 1;
+  const float* u = upper.data();
+  return (int)(std::upper_bound(u, u + upper.size() - 1, R) - u);
 }
 
 LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned char>& valid, int max_layers,
@@ -498,8 +502,9 @@ long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vecto
 }
 
 void add_hidden_background(Particles& P, const float* rgba, const float* guide, const std::vector<float>& R,
-                           const std::vector<unsigned char>& valid, const LayerPlan& plan, int threads, bool fill,
-                           const EdgeSplit& es, RenderStats& st) {
+                           const std::vector<unsigned char>& valid, const LayerPlan& plan,
+                           const std::vector<unsigned char>& lpx, int threads, bool fill, const EdgeSplit& es,
+                           RenderStats& st) {
   const int w = P.w, h = P.h, cs = 4;
   const int cw = (w + cs - 1) / cs, chh = (h + cs - 1) / cs;
   GridVec<int> own = uninit_huge<int>((size_t)w * h);
@@ -517,7 +522,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     for (int l = 0; l < L; ++l) { b.x0[l] = w; b.x1[l] = -1; b.maxR[l] = 0.f; }
     for (int x = 0; x < w; ++x) {
       const size_t i = (size_t)y * w + x;
-      const int l = valid[i] ? plan.layer_of(R[i]) : -1;
+      const int l = valid[i] ? lpx[i] : -1;
       own[i] = l;
       if (l < 0) continue;
       b.x0[l] = std::min(b.x0[l], x);
@@ -574,13 +579,20 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
   // and R mean, and the pyramid level it was found at (-1: none)
   GridVec<float> cell = uninit_huge<float>((size_t)cw * chh * 5);
   GridVec<int> cell_lev = uninit_huge<int>((size_t)cw * chh);
+  // The pyramid: level 0 sums per 4x4 cell of a layer's particles (rgba, R,
+  // count), each level above the 2x2 cells of the one below, up to one cell.
+  // Allocated (zeroed) once for all layers: a layer writes only the cells
+  // over its box, [c0 >> k, c1 >> k] at level k, and clears them after its
+  // fill; everything else stays zero, as in a fresh pyramid.
+  std::vector<int> lw{cw}, lh{chh};
+  while (lw.back() > 1 || lh.back() > 1) {
+    lw.push_back((lw.back() + 1) / 2);
+    lh.push_back((lh.back() + 1) / 2);
+  }
+  std::vector<std::vector<float>> lev(lw.size());
   // rear-most layers first: where several surfaces could be behind an occluder,
   // the farthest one present is the one it hides (occluders are in front)
   for (int l = P.nlayers - 1; fill && l >= 1; --l) {
-    // level 0: sums per 4x4 cell of this layer's particles (rgba, R, count)
-    std::vector<std::vector<float>> lev;
-    std::vector<int> lw, lh;
-    std::vector<float> base((size_t)cw * chh * 6, 0.f);
     if (bx1[l] < 0) continue;  // no particles in this layer
     // the window around the layer's box that its search can reach: the
     // coarsest level searched has cells of S <= reach_max px, and a cell's
@@ -597,6 +609,11 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       for (int cx0 = cx_lo; cx0 <= cx_hi; ++cx0)
         if (open_min[(size_t)cy0 * cw + cx0] < l) { need = true; break; }
     if (!need) continue;
+    if (lev[0].empty())
+      for (size_t k = 0; k < lev.size(); ++k) lev[k].assign((size_t)lw[k] * lh[k] * 6, 0.f);
+    std::vector<float>& base = lev[0];
+    // the layer's box in level-0 cells: its particles' cells
+    const int bc_x0 = bx0[l] / cs, bc_x1 = bx1[l] / cs, bc_y0 = by0[l] / cs, bc_y1 = by1[l] / cs;
     // per row of cells (each cell's sum in the same order as a serial pass)
     std::vector<unsigned char> any_w(threads, 0);
     parallel_for(by1[l] / cs - by0[l] / cs + 1, threads, [&](int cr, int worker) {
@@ -625,22 +642,19 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     });
     for (unsigned char a : any_w) any |= a != 0;
     if (!any || !need) continue;
-    lev.push_back(std::move(base));
-    lw.push_back(cw);
-    lh.push_back(chh);
-    while (lw.back() > 1 || lh.back() > 1) {
-      int pw2 = (lw.back() + 1) / 2, ph2 = (lh.back() + 1) / 2;
-      std::vector<float> up((size_t)pw2 * ph2 * 6, 0.f);
-      const auto& dn = lev.back();
-      const int dw = lw.back(), dh = lh.back();
-      parallel_for(ph2, (size_t)pw2 * ph2 >= 4096 ? threads : 1, [&](int uy, int) {
+    // (only the cells over the box: the rest of every level is zero)
+    for (size_t k = 1; k < lev.size(); ++k) {
+      std::vector<float>& up = lev[k];
+      const std::vector<float>& dn = lev[k - 1];
+      const int pw2 = lw[k], dw = lw[k - 1], dh = lh[k - 1];
+      const int ux0 = bc_x0 >> k, ux1 = bc_x1 >> k, uy0 = bc_y0 >> k, uy1 = bc_y1 >> k;
+      const int dx0 = 2 * ux0, dx1 = std::min(dw - 1, 2 * ux1 + 1);
+      parallel_for(uy1 - uy0 + 1, (size_t)(ux1 - ux0 + 1) * (uy1 - uy0 + 1) >= 4096 ? threads : 1, [&](int r, int) {
+        const int uy = uy0 + r;
         for (int y = 2 * uy; y < std::min(dh, 2 * uy + 2); ++y)
-          for (int x = 0; x < dw; ++x)
-            for (int k = 0; k < 6; ++k) up[((size_t)uy * pw2 + x / 2) * 6 + k] += dn[((size_t)y * dw + x) * 6 + k];
+          for (int x = dx0; x <= dx1; ++x)
+            for (int j = 0; j < 6; ++j) up[((size_t)uy * pw2 + x / 2) * 6 + j] += dn[((size_t)y * dw + x) * 6 + j];
       });
-      lev.push_back(std::move(up));
-      lw.push_back(pw2);
-      lh.push_back(ph2);
     }
     // The search depends on the pixel only through its cell, so it runs per
     // 4x4 cell: the finest level whose 3x3 neighbourhood around the cell is
@@ -657,6 +671,8 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
           double dist = (double)cs * (1 << k);
           if (dist > reach_max) break;
           int cx = cx0 >> k, cy = cy0 >> k;
+          // no cell of the box within the 3x3: the count is 0
+          if (cx + 1 < (bc_x0 >> k) || cx - 1 > (bc_x1 >> k) || cy + 1 < (bc_y0 >> k) || cy - 1 > (bc_y1 >> k)) continue;
           // the particle count first: most levels fail on it
           const int qx0 = std::max(cx - 1, 0), qx1 = std::min(cx + 1, lw[k] - 1);
           const int qy0 = std::max(cy - 1, 0), qy1 = std::min(cy + 1, lh[k] - 1);
@@ -706,6 +722,10 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
         open_min[ci] = cell_open(cx0, cy0);
       }
     });
+    // back to zero for the next layer: the cells over this one's box
+    for (size_t k = 0; k < lev.size(); ++k)
+      for (int y = bc_y0 >> k; y <= bc_y1 >> k; ++y)
+        std::fill(&lev[k][((size_t)y * lw[k] + (bc_x0 >> k)) * 6], &lev[k][((size_t)y * lw[k] + (bc_x1 >> k)) * 6 + 6], 0.f);
   }
   std::vector<long> row_count(h, 0), row_split(h, 0);
   parallel_for(h, threads, [&](int y, int) {
@@ -987,6 +1007,12 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   if (!soft_layers) plan.zone.assign(plan.zone.size(), 0.f);  // every boundary hard
   P.nlayers = plan.count();
   st.layers = P.nlayers;
+  // each pixel's layer, once (the particles of grid 0 and the fill use it)
+  static_assert(BK_MAX_LAYERS <= 256, "a pixel's layer is kept in a byte");
+  std::vector<unsigned char> lpx(n);
+  parallel_for(P.h, threads, [&](int y, int) {
+    for (size_t i = (size_t)y * P.w; i < (size_t)(y + 1) * P.w; ++i) lpx[i] = (unsigned char)plan.layer_of(R[i]);
+  });
   st.layer_upper = plan.upper;
   // deep input: a surface behind that falls in its front particle's layer
   // (--layers 1, or layers merged) would be summed with it there, not hidden:
@@ -994,7 +1020,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   std::vector<float> deep_front;
   if (deep)
     for (size_t i = 0; i < n; ++i) {
-      if (!es.on[i] || plan.layer_of(R[i]) != plan.layer_of(es.secR[i])) continue;
+      if (!es.on[i] || lpx[i] != plan.layer_of(es.secR[i])) continue;
       if (deep_front.empty()) deep_front.assign(rgba, rgba + 4 * n);
       const float t = 1.f - std::clamp(deep_front[4 * i + 3], 0.f, 1.f);
       for (int k = 0; k < 4; ++k) deep_front[4 * i + k] += t * es.sec[4 * i + k];
@@ -1036,7 +1062,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
     g[2] = ex;
     g[3] = ey;
     P.nrm[p] = valid[s] ? 1.f : 0.f;
-    P.lay[p] = plan.layer_of(R[s]);
+    P.lay[p] = lpx[s];
   };
   if (P.L[BK_L_CX] == 0.5f * (float)P.w && P.L[BK_L_CY] == 0.5f * (float)P.h) {
     // the optical centre is the frame's: a particle's film offset from it is
@@ -1071,7 +1097,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   bool any_split = false;
   for (unsigned char v : es.on) any_split |= v != 0;
   if ((fill_hidden && P.nlayers > 1) || any_split)
-    add_hidden_background(P, rgba, guide, R, valid, plan, threads, fill_hidden && P.nlayers > 1, es, st);
+    add_hidden_background(P, rgba, guide, R, valid, plan, lpx, threads, fill_hidden && P.nlayers > 1, es, st);
   if (soft_layers) add_soft_shares(P, guide, plan, threads, st);
   return P;
 }
