@@ -757,15 +757,17 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       int x = std::clamp(gx - P.pad, 0, w - 1), y = std::clamp(gy - P.pad, 0, h - 1);
       size_t s = (size_t)y * w + x, p = np + (size_t)gy * P.pw + gx;
       if (hl[s] < 0) {  // no hidden particle here: an empty slot
-        for (int k = 0; k < 4; ++k) P.col[4 * p + k] = P.geo[4 * p + k] = 0.f;
+        static const float zero[4] = {0.f, 0.f, 0.f, 0.f};
+        std::memcpy(&P.col[4 * p], zero, sizeof zero);
+        std::memcpy(&P.geo[4 * p], zero, sizeof zero);
         P.nrm[p] = 0.f;
         P.lay[p] = 0;
         continue;
       }
-      for (int k = 0; k < 4; ++k) P.col[4 * p + k] = hc[4 * s + k];
+      std::memcpy(&P.col[4 * p], &hc[4 * s], 4 * sizeof(float));
       // the squeeze is the position's: grid 0's (film_geometry there)
+      std::memcpy(&P.geo[4 * p], &P.geo[4 * (p - np)], 4 * sizeof(float));
       P.geo[4 * p] = hr[s];
-      for (int k = 1; k < 4; ++k) P.geo[4 * p + k] = P.geo[4 * (p - np) + k];
       P.nrm[p] = 1.f;
       P.lay[p] = hl[s];
     }
@@ -1054,13 +1056,10 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   auto put = [&](int gx, int gy, float sq, float ex, float ey) {
     int x = std::clamp(gx - pad, 0, P.w - 1), y = std::clamp(gy - pad, 0, P.h - 1);
     size_t s = (size_t)y * P.w + x, p = (size_t)gy * P.pw + gx;
-    const float* c = rgba + 4 * s;
-    for (int k = 0; k < 4; ++k) P.col[4 * p + k] = c[k];
-    float* g = &P.geo[4 * p];
-    g[0] = R[s];
-    g[1] = sq;
-    g[2] = ex;
-    g[3] = ey;
+    // (whole records: one 16-byte copy each, not four float stores through P)
+    std::memcpy(&P.col[4 * p], rgba + 4 * s, 4 * sizeof(float));
+    const float g[4] = {R[s], sq, ex, ey};
+    std::memcpy(&P.geo[4 * p], g, sizeof g);
     P.nrm[p] = valid[s] ? 1.f : 0.f;
     P.lay[p] = lpx[s];
   };
