@@ -1715,8 +1715,17 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   st.ms_gather = now_ms() - t1;
 }
 
+// The OpenCL runtimes, one per device hint, kept for the life of the
+// process.  Held weakly, each frame without another holder built its own
+// (context, queue, the program from the kernel source): about 100 ms a frame
+// on PoCL, in the benchmark and in every frame of a sequence.  Never
+// destroyed (the map is leaked on purpose): a context released during static
+// destruction can outlive the ICD loader and PoCL's own teardown.
 std::mutex g_rt_mu;
-std::map<std::string, std::weak_ptr<ClRuntime>> g_rt;
+std::map<std::string, std::shared_ptr<ClRuntime>>& runtimes() {
+  static auto* m = new std::map<std::string, std::shared_ptr<ClRuntime>>();
+  return *m;
+}
 
 }  // namespace
 
@@ -1730,12 +1739,13 @@ void retain_frame_memory() {
 
 std::shared_ptr<ClRuntime> shared_cl_runtime(const std::string& device, std::string* why) {
   std::lock_guard<std::mutex> lk(g_rt_mu);
-  auto& slot = g_rt[device];
-  if (auto p = slot.lock()) return p;
+  auto& m = runtimes();
+  auto it = m.find(device);
+  if (it != m.end()) return it->second;
   std::unique_ptr<ClRuntime> rt = ClRuntime::create(device, why);
-  if (!rt) return nullptr;
+  if (!rt) return nullptr;  // (not kept: a later call tries again)
   std::shared_ptr<ClRuntime> sp(std::move(rt));
-  slot = sp;
+  m.emplace(device, sp);
   return sp;
 }
 

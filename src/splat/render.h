@@ -159,8 +159,11 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
 // several frames (sequences, benchmarks) call it once at start-up.
 void retain_frame_memory();
 
-// A reusable OpenCL runtime for repeated renders (benchmarks, sequences).
-// Returns nullptr (and the reason) when OpenCL is unavailable.
+// The OpenCL runtime for a device hint ("" = the default pick), built on the
+// first call and kept for the life of the process, so repeated renders
+// (sequences, benchmarks) build the kernels once.  Returns nullptr (and the
+// reason) when OpenCL is unavailable.  (A process that forks without exec
+// should not hold one: the child has none of the runtime's threads.)
 std::shared_ptr<ClRuntime> shared_cl_runtime(const std::string& device, std::string* why);
 
 }  // namespace bokeh
