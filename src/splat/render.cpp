@@ -1115,6 +1115,9 @@ void grid_reach(Particles& P, int threads) {
 }
 
 int floordiv(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
+// floor(a / 2^v) for any a, by shifts: the same as floordiv(a, 1 << v)
+// without an integer division (tens of cycles) per particle
+int floor_shr(int a, int v) { return a >= 0 ? a >> v : ~(~a >> v); }
 
 // Levels of detail (LevelRule above): a layer's particles so
 // fall into a full-resolution part and coarse parts, one per level, whose
@@ -1194,7 +1197,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
           for (int gy = std::max(fy0, by * B); gy < std::min(fy1, by * B + B); ++gy)
             for (int gx = fx0; gx < fx1; ++gx) {
               size_t p = (size_t)g * np + (size_t)gy * P.pw + gx;
-              if (P.nrm[p] != 0.f) row[gx / B] += particle_energy(&weight_col[4 * p]);
+              if (P.nrm[p] != 0.f) row[gx >> v] += particle_energy(&weight_col[4 * p]);  // (gx >= 0)
             }
       });
       ev = v;
@@ -1271,7 +1274,8 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
         double e = particle_energy(&weight_col[4 * p]);
         if (!(e > 0.0)) continue;
         const Thresholds& T = thr[v];
-        if (e > T.t[(size_t)(gy / (1 << v) - T.by0) * T.w + std::min(std::max(gx, fx0), fx1 - 1) / (1 << v) - T.bx0]) {
+        // (both coordinates >= 0: shifts for the divisions by 2^v)
+        if (e > T.t[(size_t)((gy >> v) - T.by0) * T.w + (std::min(std::max(gx, fx0), fx1 - 1) >> v) - T.bx0]) {
           keep[p] = 1;
           hi_rows[worker][P.lay[p]] = 1;
         }
@@ -1349,6 +1353,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       std::vector<Acc> acc;
       std::vector<unsigned char> split;
       std::vector<size_t> touched;
+      std::vector<uint64_t> tbits;  // which accumulators the block row touched
     };
     std::vector<Work> work(threads);
     parallel_for(nby, threads, [&](int r, int worker) {
@@ -1357,6 +1362,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       if (W.acc.empty()) {
         W.acc.assign((size_t)nbx * Lv.nslots, empty);
         W.split.assign(W.acc.size(), 0);
+        W.tbits.assign((W.acc.size() + 63) / 64, 0);
       }
       std::vector<Acc>& acc = W.acc;
       auto members = [&](auto&& f) {
@@ -1376,9 +1382,9 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
           }
       };
       members([&](size_t p, int x, int y) {
-        const size_t i = (size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]];
+        const size_t i = (size_t)(floor_shr(x, v) - bx0) * Lv.nslots + slot[P.lay[p]];
         Acc& a = acc[i];
-        if (a.n == 0) W.touched.push_back(i);
+        if (a.n == 0) W.tbits[i >> 6] |= 1ull << (i & 63);
         const float* c = &P.col[4 * p];
         const float* wc = &weight_col[4 * p];
         double e = particle_energy(wc) + 1e-4 * std::max(0.f, wc[3]) + 1e-30;
@@ -1403,7 +1409,11 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
         o.lay.push_back(sl);
       };
       std::vector<unsigned char>& split = W.split;
-      std::sort(W.touched.begin(), W.touched.end());  // emitted in block, then slot order
+      // emitted in block, then slot order: the touched accumulators in index
+      // order, read off their bits (sorting a list of them took 2% of a frame)
+      for (size_t wi = 0; wi < W.tbits.size(); ++wi)
+        for (uint64_t b = W.tbits[wi]; b; b &= b - 1) W.touched.push_back(wi * 64 + (size_t)__builtin_ctzll(b));
+      std::fill(W.tbits.begin(), W.tbits.end(), 0);
       bool any_split = false;
       for (size_t i : W.touched) {
         const Acc& a = acc[i];
@@ -1419,7 +1429,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       }
       if (any_split)
         members([&](size_t p, int x, int y) {
-          size_t i = (size_t)(floordiv(x, B) - bx0) * Lv.nslots + slot[P.lay[p]];
+          size_t i = (size_t)(floor_shr(x, v) - bx0) * Lv.nslots + slot[P.lay[p]];
           if (split[i]) emit(&P.col[4 * p], &P.geo[4 * p], x + 0.5, y + 0.5, slot[P.lay[p]]);
         });
       for (size_t i : W.touched) {
