@@ -144,12 +144,13 @@ BK_FN int bk_chain_seek(const float* cy, int j, float y) {
 /* One monotone chain of a convex outline (M vertices px, py, y down): from
  * the top vertex t to the bottom one b, stepping dir (+1 or -1) around it.
  * Writes its vertices cx, cy, the slopes dx/dy cs and each segment's
- * integral of x over y cI (for bands that cross whole segments); returns
- * the vertex count n.  cy[n - 1] (n >= 2; else cy[n]) is then replaced by
- * +inf, bk_chain_seek's sentinel: no reader needs the bottom vertex's y
- * (the sprite clips its bands to py[b]), and the arrays hold M + 1. */
-BK_FN int bk_chain_make(const float* px, const float* py, int M, int t, int b, int dir, float* cx, float* cy,
-                        float* cs, float* cI) {
+ * integral of x over y cI (for bands that cross whole segments).  cy's
+ * last entry (cy[n - 1] for n >= 2 vertices, else cy[n]) is +inf instead of
+ * the bottom vertex's y: bk_chain_seek's sentinel, which stops every walk
+ * (no reader needs that y: the sprite clips its bands to py[b]; the arrays
+ * hold M + 1). */
+BK_FN void bk_chain_make(const float* px, const float* py, int M, int t, int b, int dir, float* cx, float* cy,
+                         float* cs, float* cI) {
   int n = 0;
   for (int i = t;; i = dir > 0 ? (i + 1 == M ? 0 : i + 1) : (i == 0 ? M - 1 : i - 1)) {
     cx[n] = px[i];
@@ -164,7 +165,6 @@ BK_FN int bk_chain_make(const float* px, const float* py, int M, int t, int b, i
   }
   cs[n - 1] = 0.0f;
   cy[n > 1 ? n - 1 : n] = INFINITY;
-  return n;
 }
 
 /* Integral over [y0, y1] of x(y) along segment j of a chain (x = cx[j] at
@@ -380,7 +380,6 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
   /* the two monotone chains from the top vertex to the bottom one */
   float ax[BK_MAX_OUTLINE + 1], ay[BK_MAX_OUTLINE + 1], bx[BK_MAX_OUTLINE + 1], by[BK_MAX_OUTLINE + 1];
   float as[BK_MAX_OUTLINE + 1], bs[BK_MAX_OUTLINE + 1], sega[BK_MAX_OUTLINE + 1], segb[BK_MAX_OUTLINE + 1];
-  /* (their vertex counts are not needed: the walks stop at the sentinels) */
   bk_chain_make(px, py, M, t, b, 1, ax, ay, as, sega);
   bk_chain_make(px, py, M, t, b, -1, bx, by, bs, segb);
   float ytop = py[t], ybot = py[b];
@@ -713,12 +712,17 @@ BK_FN void bk_rows_claim(BK_GLOBAL float* D, int rstride, int r0, int r1, int* l
   }
 }
 
+/* Level v's coordinate (margin 1) of full-resolution pixel centre x:
+ * (x + 0.5) / 2^v + 0.5, the division as a multiply by 2^-v (exact, the
+ * same value) */
+BK_FN float bk_lod_coord(int x, int v) { return ((float)x + 0.5f) * (1.0f / (float)(1 << v)) + 0.5f; }
+
 /* A coarse part's read-back for one full-resolution row y (m: its record):
  * the two level rows it interpolates (offsets into lod) and the weight of
  * the lower one; returns 0 when both rows are empty (nothing to fetch). */
 BK_FN int bk_lod_row(BK_GLOBAL const int* m, BK_GLOBAL const int* flags, int y, int* ra, int* rb, float* ty) {
   int v = m[BK_LP_LEVEL], lw = m[BK_LP_W], lh = m[BK_LP_H];
-  float w = ((float)y + 0.5f) / (float)(1 << v) + 0.5f; /* level coords, margin 1 */
+  float w = bk_lod_coord(y, v);
   int y0 = (int)bk_floor(w);
   *ty = w - (float)y0;
   y0 = y0 < 0 ? 0 : (y0 > lh - 2 ? lh - 2 : y0);
@@ -733,8 +737,7 @@ BK_FN int bk_lod_row(BK_GLOBAL const int* m, BK_GLOBAL const int* flags, int y, 
 BK_FN void bk_lod_fetch(BK_GLOBAL const float* lod, BK_GLOBAL const int* m, int ra, int rb, float ty, int x,
                         float* o) {
   int v = m[BK_LP_LEVEL], lw = m[BK_LP_W];
-  /* (times 2^-v, exact: the same as dividing by 2^v, without a division per pixel) */
-  float u = ((float)x + 0.5f) * (1.0f / (float)(1 << v)) + 0.5f;
+  float u = bk_lod_coord(x, v);
   int x0 = (int)bk_floor(u);
   float tx = u - (float)x0;
   x0 = x0 < 0 ? 0 : (x0 > lw - 2 ? lw - 2 : x0);

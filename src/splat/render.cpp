@@ -1114,9 +1114,8 @@ void grid_reach(Particles& P, int threads) {
   for (int m : P.rowmax) P.rmax = std::max(P.rmax, m);
 }
 
-int floordiv(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
-// floor(a / 2^v) for any a, by shifts: the same as floordiv(a, 1 << v)
-// without an integer division (tens of cycles) per particle
+// floor(a / 2^v) for any a, by shifts: no integer division (tens of cycles)
+// per particle
 int floor_shr(int a, int v) { return a >= 0 ? a >> v : ~(~a >> v); }
 
 // Levels of detail (LevelRule above): a layer's particles so
@@ -1331,8 +1330,8 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     }
     P.lod_floats += (size_t)Lv.nslots * Lv.lw * Lv.lh * 4;
     P.lod_rows += (size_t)Lv.nslots * Lv.lh;
-    const int bx0 = floordiv(-P.pad, B), bx1 = floordiv(P.w + P.pad - 1, B);
-    const int by0 = floordiv(-P.pad, B), by1 = floordiv(P.h + P.pad - 1, B);
+    const int bx0 = floor_shr(-P.pad, v), bx1 = floor_shr(P.w + P.pad - 1, v);
+    const int by0 = floor_shr(-P.pad, v), by1 = floor_shr(P.h + P.pad - 1, v);
     const int nbx = bx1 - bx0 + 1, nby = by1 - by0 + 1;
     Lv.roff = by0 + 1;
     struct Acc {
