@@ -521,34 +521,59 @@ BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, f
   }
 }
 
+/* The columns [j, je] of row dy of the blend of stamps A and B (h the larger
+ * footprint) where either stamp is not zero, within the sprite's [ja, jb]
+ * (the rest add nothing); j > je: none. */
+BK_FN void bk_stamp_row_cols(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, int h, int dy, int* j,
+                             int* je) {
+  BK_GLOBAL const float* ea = A + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
+  BK_GLOBAL const float* eb = Bs + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
+  const int fa = bk_float_as_int(ea[0]), fb = bk_float_as_int(eb[0]);
+  const int la = bk_float_as_int(ea[1]), lb = bk_float_as_int(eb[1]);
+  const int f = fa < fb ? fa : fb, l = la > lb ? la : lb;
+  const int ja = BK_STAMP_H + 1 - h, jb = BK_STAMP_H + 2 + h;
+  *j = ja > f ? ja : f;
+  *je = jb < l ? jb : l;
+}
+
+/* The last pair of stamps a stripe added (bk_stamp_sprite): pc[0], pc[1]
+ * their slots (-1: none yet), pc[2] their larger footprint h, then per row dy
+ * in [-h, h] at 3 + 2 (dy + BK_STAMP_H) its columns (bk_stamp_row_cols).
+ * Neighbouring particles mostly take the same pair (the same radius bin and
+ * squeeze node), and then share the rows' columns. */
+#define BK_STAMP_PAIR (3 + 2 * BK_STAMP_ROWS)
+
 /* Adds colour cc times the blend (1 - t) A + t B of two stamps over sprite
  * rows [dy0, dy1] (D at row dy0, rows rstride apart) about column cx, h the
- * larger footprint.  Entries left of the frame fold into its first column
- * (a clipped span's start), entries right of its last difference entry are
- * dropped, as bk_span_add clips. */
+ * larger footprint, cols the pair's row columns (BK_STAMP_PAIR, from its
+ * entry 3).  Entries left of the frame fold into its first column (a clipped
+ * span's start), entries right of its last difference entry are dropped, as
+ * bk_span_add clips. */
 BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, float t, int h, int dy0, int dy1,
-                        BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc) {
+                        BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc, const int* cols) {
   const bk_float4 c = bk_f4(cc[0], cc[1], cc[2], cc[3]);
   const bk_float8 c2 = bk_f8(c, c);
   const int off = cx - (BK_STAMP_H + 1);
   int ja = BK_STAMP_H + 1 - h, jb = BK_STAMP_H + 2 + h;
+  /* inside the frame, neither fold nor clip: the rows' columns as they are */
+  const int inside = off + ja >= 0 && off + jb <= width;
   if (off + jb > width) jb = width - off;
   for (int dy = dy0; dy <= dy1; ++dy) {
     BK_GLOBAL const float* a = A + (dy + BK_STAMP_H) * BK_STAMP_COLS;
     BK_GLOBAL const float* b = Bs + (dy + BK_STAMP_H) * BK_STAMP_COLS;
     BK_GLOBAL float* d = D + (dy - dy0) * rstride;
-    /* the columns where either stamp is not zero (the rest add nothing) */
-    BK_GLOBAL const float* ea = A + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
-    BK_GLOBAL const float* eb = Bs + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
-    const int fa = bk_float_as_int(ea[0]), fb = bk_float_as_int(eb[0]);
-    const int la = bk_float_as_int(ea[1]), lb = bk_float_as_int(eb[1]);
-    const int f = fa < fb ? fa : fb, l = la > lb ? la : lb;
-    int j = ja > f ? ja : f;
-    const int je = jb < l ? jb : l;
-    if (off + j < 0) {
-      float w = 0.0f;
-      for (; j <= je && off + j <= 0; ++j) w += a[j] + t * (b[j] - a[j]);
-      bk_st4(bk_ld4(d) + c * w, d);
+    int j, je;
+    if (inside) {
+      j = cols[2 * (dy + BK_STAMP_H)];
+      je = cols[2 * (dy + BK_STAMP_H) + 1];
+    } else {
+      bk_stamp_row_cols(A, Bs, h, dy, &j, &je);
+      if (je > jb) je = jb;
+      if (off + j < 0) {
+        float w = 0.0f;
+        for (; j <= je && off + j <= 0; ++j) w += a[j] + t * (b[j] - a[j]);
+        bk_st4(bk_ld4(d) + c * w, d);
+      }
     }
     /* four entries' weights at a time, then two, then one (element-wise: the
      * same rounding) */
@@ -574,10 +599,11 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
 
 /* One sprite from stamps (bk_stripe: sprite rows [dy0, dy1], D at row dy0,
  * colour cc not yet normalised).  tag[] holds each cache slot's key (-1:
- * empty); sts the slots. */
+ * empty); sts the slots; pc the last pair (BK_STAMP_PAIR; its first three
+ * -1 before the first sprite). */
 BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, float ey, int dy0, int dy1,
                            BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc, int* tag,
-                           BK_GLOBAL float* sts) {
+                           BK_GLOBAL float* sts, int* pc) {
   /* the two radius nodes about |R| and the nearest squeeze-vector node; the
    * keys come from differences and products that are exact or rounded the
    * same on both paths */
@@ -597,17 +623,18 @@ BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, 
   const int iqx = (int)bk_floor((1.0f - s) * ex * BK_STAMP_IDQ + 0.5f);
   const int iqy = (int)bk_floor((1.0f - s) * ey * BK_STAMP_IDQ + 0.5f);
   const int qkey = (iqx + 512) * 1024 + (iqy + 512);
-  /* the bin's class: its middle's */
-  const float am = 0.5f * (bk_stamp_node(n) + bk_stamp_node(n + 1));
-  const int bin = bk_stamp_class(am);
+  /* the bin's class: its middle's, which is its lower node's, since the
+   * band path's classes (rings, outline points, sub-rows) change only at
+   * nodes (Stamps.ClassesChangeOnlyAtNodes) */
+  const int bin = bk_stamp_class(bk_stamp_node(n));
   BK_GLOBAL const float* st[2];
+  int sl[2], miss = 0;
   for (int m = 0; m < 2; ++m) {
-    /* a node on a boundary of the band path's classes (rings, outline points,
-     * sub-rows: all at nodes) is drawn in the bin's class, a hair inside the
-     * bin (alt) */
+    /* so only the upper node can start another class; then it is drawn in
+     * the bin's class, a hair inside the bin (alt) */
     float an = bk_stamp_node(n + m);
-    int alt = bk_stamp_class(an) != bin;
-    if (alt) an += an < am ? BK_STAMP_NUDGE : -BK_STAMP_NUDGE;
+    int alt = m == 1 && bk_stamp_class(an) != bin;
+    if (alt) an -= BK_STAMP_NUDGE;
     int key = (((n + m) * 2 + alt) * 2 + (R < 0.0f)) * 1048576 + qkey;
     /* direct-mapped; the two nodes never share a slot (73 and 73 +- 511 are
      * not multiples of the slot count) */
@@ -619,12 +646,25 @@ BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, 
       float qs = bk_stamp_squeeze(iqx, iqy, &qex, &qey);
       bk_stamp_build(L, sg * an, qs, qex, qey, S);
       tag[slot] = key;
+      miss = 1;
     }
     st[m] = S;
+    sl[m] = slot;
   }
   const int hn = bk_footprint(bk_stamp_node(n + 1));
+  /* the pair's row columns, unless they are the last pair's (a slot's
+   * content changes only when a sprite misses it, and then that sprite's
+   * pair is the last) */
+  if (miss || pc[0] != sl[0] || pc[1] != sl[1] || pc[2] != hn) {
+    for (int dy = -hn; dy <= hn; ++dy)
+      bk_stamp_row_cols(st[0], st[1], hn, dy, &pc[3 + 2 * (dy + BK_STAMP_H)], &pc[4 + 2 * (dy + BK_STAMP_H)]);
+    pc[0] = sl[0];
+    pc[1] = sl[1];
+    pc[2] = hn;
+  }
   const int sy0 = dy0 > -hn ? dy0 : -hn, sy1 = dy1 < hn ? dy1 : hn;
-  if (sy0 <= sy1) bk_stamp_add(st[0], st[1], t, hn, sy0, sy1, D + (sy0 - dy0) * rstride, rstride, width, cx, cc);
+  if (sy0 <= sy1)
+    bk_stamp_add(st[0], st[1], t, hn, sy0, sy1, D + (sy0 - dy0) * rstride, rstride, width, cx, cc, pc + 3);
 }
 
 /* Normalisation of one particle for the path it takes. */
@@ -844,7 +884,8 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   const int lstride = sh * rstride;
   /* the stamps' room follows the full stripe's difference rows */
   BK_GLOBAL float* sts = D + nslots * lstride;
-  int tag[BK_STAMP_SLOTS];
+  int tag[BK_STAMP_SLOTS], spair[BK_STAMP_PAIR];
+  spair[0] = spair[1] = spair[2] = -1;
   if (stamps)
     for (int i = 0; i < BK_STAMP_SLOTS; ++i) tag[i] = -1;
   if (y0 + sh > height) sh = height - y0;
@@ -894,7 +935,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       }
       float s = geo[4 * p + 1], ex = geo[4 * p + 2], ey = geo[4 * p + 3];
       if (stamps && bk_fabs(R) >= span_radius && bk_fabs(R) < BK_STAMP_RMAX) {
-        bk_stamp_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, cx, c, tag, sts);
+        bk_stamp_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, cx, c, tag, sts, spair);
         continue;
       }
       if (bk_fabs(R) >= span_radius) {

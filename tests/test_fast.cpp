@@ -412,7 +412,9 @@ StampCase stamp_vs_bands(const std::vector<float>& L, float R, float s, float ex
   std::vector<float> A((size_t)rows * rs, 0.f), B((size_t)rows * rs, 0.f);
   float c[4] = {1.f / bk_span_area(L.data(), R, s), 0, 0, 0}, one[4] = {1, 0, 0, 0};
   bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c, 0, 4);
-  bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), slots.data());
+  int pair[BK_STAMP_PAIR];
+  pair[0] = pair[1] = pair[2] = -1;
+  bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), slots.data(), pair);
   double d = 0, a = 0, e = 0;
   for (int r = 0; r < rows; ++r) {
     double pa = 0, pb = 0;
@@ -477,6 +479,29 @@ TEST(Stamps, MatchTheBandPathPerSprite) {
 // the cache held: a sprite drawn into a cold cache and again after 3 x
 // BK_STAMP_SLOTS other sprites have filled and evicted its slots is
 // bit-identical.
+// bk_stamp_sprite takes a radius bin's class (ring count, outline points,
+// sub-rows) from its lower node instead of its middle: that holds because the
+// classes change only at nodes.  Every bin a stamped sprite can take, near
+// and far radii alike (the class depends on |R| only).
+TEST(Stamps, ClassesChangeOnlyAtNodes) {
+  int bins = 0, starts = 0;
+  for (int n = 0; bk_stamp_node(n) < BK_STAMP_RMAX; ++n) {
+    const float lo = bk_stamp_node(n), hi = bk_stamp_node(n + 1);
+    ASSERT_LT(lo, hi) << "node " << n;
+    const float mid = 0.5f * (lo + hi);
+    EXPECT_EQ(bk_stamp_class(lo), bk_stamp_class(mid)) << "bin " << n << ": [" << lo << ", " << hi << ")";
+    // and nothing changes class strictly inside the bin: sample it finely
+    for (int k = 1; k < 64; ++k) {
+      const float r = lo + (hi - lo) * (float)k / 64.f;
+      EXPECT_EQ(bk_stamp_class(r), bk_stamp_class(lo)) << "bin " << n << " at " << r;
+    }
+    starts += bk_stamp_class(hi) != bk_stamp_class(lo);
+    ++bins;
+  }
+  EXPECT_EQ(bins, 224);   // 128 fine bins below 2 px, 96 from 2 to 8 px
+  EXPECT_EQ(starts, 3);   // classes start at 3, 6 and 8 px
+}
+
 TEST(Stamps, ResultDoesNotDependOnTheCache) {
   Lens lens = preset("cats-eye");
   auto L = lens.block(1920, 1080);
