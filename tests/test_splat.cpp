@@ -327,6 +327,17 @@ TEST(Layers, CountFollowsDepthClusters) {
       if (r < ramp.upper[l]) { scan = l; break; }
     EXPECT_EQ(ramp.layer_of(r), scan) << "R = " << r;
   }
+  // layers_of, a row at a time: the same layers (odd lengths too, for the
+  // vectorised loop's remainder), and for a single layer all 0
+  for (size_t len : {probe.size(), (size_t)7, (size_t)1}) {
+    std::vector<unsigned char> rows(len, 99);
+    ramp.layers_of(probe.data(), len, rows.data());
+    for (size_t i = 0; i < len; ++i) EXPECT_EQ((int)rows[i], ramp.layer_of(probe[i])) << "R = " << probe[i];
+  }
+  LayerPlan one = plan_layers(R, valid, 1);
+  std::vector<unsigned char> ones(probe.size(), 99);
+  one.layers_of(probe.data(), probe.size(), ones.data());
+  for (size_t i = 0; i < probe.size(); ++i) EXPECT_EQ((int)ones[i], 0) << "R = " << probe[i];
 }
 
 // A blurred foreground square over a sharp background: inside the square's

@@ -173,6 +173,23 @@ int LayerPlan::layer_of(float R) const {
   return (int)(std::upper_bound(u, u + upper.size() - 1, R) - u);
 }
 
+// layer_of for n radii (a frame row): upper is strictly increasing, so the
+// first bound above R is the count of bounds at or below it, taken bound by
+// bound over the row (compares the compiler vectorises, where the binary
+// search branched per pixel); NaN, below no bound, takes the last layer, as
+// layer_of gives it.
+void LayerPlan::layers_of(const float* R, size_t n, unsigned char* out) const {
+  static_assert(BK_MAX_LAYERS <= 256, "a layer is kept in a byte");
+  const size_t nb = upper.size() - 1;
+  std::fill(out, out + n, (unsigned char)0);
+  for (size_t k = 0; k < nb; ++k) {
+    const float u = upper[k];
+    for (size_t i = 0; i < n; ++i) out[i] = (unsigned char)(out[i] + (u <= R[i]));
+  }
+  for (size_t i = 0; i < n; ++i)
+    if (R[i] != R[i]) out[i] = (unsigned char)nb;
+}
+
 LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned char>& valid, int max_layers,
                       int threads) {
   LayerPlan plan;
@@ -1010,11 +1027,8 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   P.nlayers = plan.count();
   st.layers = P.nlayers;
   // each pixel's layer, once (the particles of grid 0 and the fill use it)
-  static_assert(BK_MAX_LAYERS <= 256, "a pixel's layer is kept in a byte");
   std::vector<unsigned char> lpx(n);
-  parallel_for(P.h, threads, [&](int y, int) {
-    for (size_t i = (size_t)y * P.w; i < (size_t)(y + 1) * P.w; ++i) lpx[i] = (unsigned char)plan.layer_of(R[i]);
-  });
+  parallel_for(P.h, threads, [&](int y, int) { plan.layers_of(&R[(size_t)y * P.w], (size_t)P.w, &lpx[(size_t)y * P.w]); });
   st.layer_upper = plan.upper;
   // deep input: a surface behind that falls in its front particle's layer
   // (--layers 1, or layers merged) would be summed with it there, not hidden:

@@ -33,6 +33,8 @@ struct LayerPlan {
   std::vector<float> zone;  // count() - 1 entries
   int count() const { return (int)upper.size(); }
   int layer_of(float R) const;
+  // layer_of(R[i]) for i < n, into out[i] (the same layers, a row at a time)
+  void layers_of(const float* R, size_t n, unsigned char* out) const;
   // The boundary whose blend zone holds a particle at R of layer `own`, and
   // its front-layer fraction *wfront; -1 (and 1) outside every zone.
   int zone_of(float R, int own, float* wfront) const;
