@@ -174,20 +174,25 @@ int LayerPlan::layer_of(float R) const {
 }
 
 // layer_of for n radii (a frame row): upper is strictly increasing, so the
-// first bound above R is the count of bounds at or below it, taken bound by
-// bound over the row (compares the compiler vectorises, where the binary
-// search branched per pixel); NaN, below no bound, takes the last layer, as
-// layer_of gives it.
+// first bound above R is the count of bounds at or below it, taken four
+// radii at a time (one compare and one subtract per bound, where the binary
+// search branched per pixel); NaN, at or above no bound, takes the last
+// layer, as layer_of gives it.
 void LayerPlan::layers_of(const float* R, size_t n, unsigned char* out) const {
   static_assert(BK_MAX_LAYERS <= 256, "a layer is kept in a byte");
-  const size_t nb = upper.size() - 1;
-  std::fill(out, out + n, (unsigned char)0);
-  for (size_t k = 0; k < nb; ++k) {
-    const float u = upper[k];
-    for (size_t i = 0; i < n; ++i) out[i] = (unsigned char)(out[i] + (u <= R[i]));
+  typedef float f4 __attribute__((vector_size(16)));
+  typedef int i4 __attribute__((vector_size(16)));
+  const int nb = count() - 1;
+  const float* u = upper.data();
+  size_t i = 0;
+  for (; i + 4 <= n; i += 4) {
+    f4 r;
+    std::memcpy(&r, R + i, sizeof r);
+    i4 c = {0, 0, 0, 0};
+    for (int k = 0; k < nb; ++k) c -= (i4)(f4{u[k], u[k], u[k], u[k]} <= r);  // (true: -1)
+    for (int j = 0; j < 4; ++j) out[i + j] = (unsigned char)(r[j] == r[j] ? c[j] : nb);
   }
-  for (size_t i = 0; i < n; ++i)
-    if (R[i] != R[i]) out[i] = (unsigned char)nb;
+  for (; i < n; ++i) out[i] = (unsigned char)layer_of(R[i]);
 }
 
 LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned char>& valid, int max_layers,
