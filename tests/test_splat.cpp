@@ -329,7 +329,7 @@ TEST(Layers, CountFollowsDepthClusters) {
   }
   // layers_of, a row at a time: the same layers (odd lengths too, for the
   // vectorised loop's remainder), and for a single layer all 0
-  for (size_t len : {probe.size(), (size_t)7, (size_t)1}) {
+  for (size_t len : {probe.size(), (size_t)37, (size_t)16, (size_t)7, (size_t)1}) {
     std::vector<unsigned char> rows(len, 99);
     ramp.layers_of(probe.data(), len, rows.data());
     for (size_t i = 0; i < len; ++i) EXPECT_EQ((int)rows[i], ramp.layer_of(probe[i])) << "R = " << probe[i];

@@ -174,23 +174,35 @@ int LayerPlan::layer_of(float R) const {
 }
 
 // layer_of for n radii (a frame row): upper is strictly increasing, so the
-// first bound above R is the count of bounds at or below it, taken four
-// radii at a time (one compare and one subtract per bound, where the binary
-// search branched per pixel); NaN, at or above no bound, takes the last
-// layer, as layer_of gives it.
+// first bound above R is the count of bounds at or below it, taken sixteen
+// radii at a time (per bound one broadcast, then a compare and a subtract per
+// four radii; the binary search branched per pixel); NaN, at or above no
+// bound, takes the last layer, as layer_of gives it.
 void LayerPlan::layers_of(const float* R, size_t n, unsigned char* out) const {
   static_assert(BK_MAX_LAYERS <= 256, "a layer is kept in a byte");
   typedef float f4 __attribute__((vector_size(16)));
   typedef int i4 __attribute__((vector_size(16)));
   const int nb = count() - 1;
   const float* u = upper.data();
+  const i4 last = {nb, nb, nb, nb};
   size_t i = 0;
-  for (; i + 4 <= n; i += 4) {
-    f4 r;
-    std::memcpy(&r, R + i, sizeof r);
-    i4 c = {0, 0, 0, 0};
-    for (int k = 0; k < nb; ++k) c -= (i4)(f4{u[k], u[k], u[k], u[k]} <= r);  // (true: -1)
-    for (int j = 0; j < 4; ++j) out[i + j] = (unsigned char)(r[j] == r[j] ? c[j] : nb);
+  for (; i + 16 <= n; i += 16) {
+    f4 r0, r1, r2, r3;  // (named, not an array: kept in registers)
+    std::memcpy(&r0, R + i, sizeof r0);
+    std::memcpy(&r1, R + i + 4, sizeof r1);
+    std::memcpy(&r2, R + i + 8, sizeof r2);
+    std::memcpy(&r3, R + i + 12, sizeof r3);
+    i4 c0 = {0, 0, 0, 0}, c1 = c0, c2 = c0, c3 = c0;
+    for (int k = 0; k < nb; ++k) {
+      const f4 b = {u[k], u[k], u[k], u[k]};
+      c0 -= (i4)(b <= r0);  // (true: -1)
+      c1 -= (i4)(b <= r1);
+      c2 -= (i4)(b <= r2);
+      c3 -= (i4)(b <= r3);
+    }
+    const i4 v[4] = {r0 == r0 ? c0 : last, r1 == r1 ? c1 : last, r2 == r2 ? c2 : last, r3 == r3 ? c3 : last};
+    for (int q = 0; q < 4; ++q)
+      for (int j = 0; j < 4; ++j) out[i + 4 * q + j] = (unsigned char)v[q][j];
   }
   for (; i < n; ++i) out[i] = (unsigned char)layer_of(R[i]);
 }
