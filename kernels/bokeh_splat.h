@@ -537,16 +537,17 @@ BK_FN void bk_stamp_row_cols(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs
 }
 
 /* The last pair of stamps a stripe added (bk_stamp_sprite): pc[0], pc[1]
- * their slots (-1: none yet), pc[2] their larger footprint h, then per row dy
- * in [-h, h] at 3 + 2 (dy + BK_STAMP_H) its columns (bk_stamp_row_cols).
- * Neighbouring particles mostly take the same pair (the same radius bin and
- * squeeze node), and then share the rows' columns. */
-#define BK_STAMP_PAIR (3 + 2 * BK_STAMP_ROWS)
+ * their slots (-1: none yet), then per row dy in [-h, h] (h their larger
+ * footprint, which the slots' nodes fix) at 2 + 2 (dy + BK_STAMP_H) its
+ * columns (bk_stamp_row_cols).  Neighbouring particles mostly take the same
+ * pair (the same radius bin and squeeze node), and then share the rows'
+ * columns. */
+#define BK_STAMP_PAIR (2 + 2 * BK_STAMP_ROWS)
 
 /* Adds colour cc times the blend (1 - t) A + t B of two stamps over sprite
  * rows [dy0, dy1] (D at row dy0, rows rstride apart) about column cx, h the
  * larger footprint, cols the pair's row columns (BK_STAMP_PAIR, from its
- * entry 3).  Entries left of the frame fold into its first column (a clipped
+ * entry 2).  Entries left of the frame fold into its first column (a clipped
  * span's start), entries right of its last difference entry are dropped, as
  * bk_span_add clips. */
 BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, float t, int h, int dy0, int dy1,
@@ -599,8 +600,8 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
 
 /* One sprite from stamps (bk_stripe: sprite rows [dy0, dy1], D at row dy0,
  * colour cc not yet normalised).  tag[] holds each cache slot's key (-1:
- * empty); sts the slots; pc the last pair (BK_STAMP_PAIR; its first three
- * -1 before the first sprite). */
+ * empty); sts the slots; pc the last pair (BK_STAMP_PAIR; its first two -1
+ * before the first sprite). */
 BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, float ey, int dy0, int dy1,
                            BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc, int* tag,
                            BK_GLOBAL float* sts, int* pc) {
@@ -653,18 +654,17 @@ BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, 
   }
   const int hn = bk_footprint(bk_stamp_node(n + 1));
   /* the pair's row columns, unless they are the last pair's (a slot's
-   * content changes only when a sprite misses it, and then that sprite's
-   * pair is the last) */
-  if (miss || pc[0] != sl[0] || pc[1] != sl[1] || pc[2] != hn) {
+   * content, and with it the nodes and hn, changes only when a sprite misses
+   * it, and then that sprite's pair is the last) */
+  if (miss || pc[0] != sl[0] || pc[1] != sl[1]) {
     for (int dy = -hn; dy <= hn; ++dy)
-      bk_stamp_row_cols(st[0], st[1], hn, dy, &pc[3 + 2 * (dy + BK_STAMP_H)], &pc[4 + 2 * (dy + BK_STAMP_H)]);
+      bk_stamp_row_cols(st[0], st[1], hn, dy, &pc[2 + 2 * (dy + BK_STAMP_H)], &pc[3 + 2 * (dy + BK_STAMP_H)]);
     pc[0] = sl[0];
     pc[1] = sl[1];
-    pc[2] = hn;
   }
   const int sy0 = dy0 > -hn ? dy0 : -hn, sy1 = dy1 < hn ? dy1 : hn;
   if (sy0 <= sy1)
-    bk_stamp_add(st[0], st[1], t, hn, sy0, sy1, D + (sy0 - dy0) * rstride, rstride, width, cx, cc, pc + 3);
+    bk_stamp_add(st[0], st[1], t, hn, sy0, sy1, D + (sy0 - dy0) * rstride, rstride, width, cx, cc, pc + 2);
 }
 
 /* Normalisation of one particle for the path it takes. */
@@ -885,7 +885,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   /* the stamps' room follows the full stripe's difference rows */
   BK_GLOBAL float* sts = D + nslots * lstride;
   int tag[BK_STAMP_SLOTS], spair[BK_STAMP_PAIR];
-  spair[0] = spair[1] = spair[2] = -1;
+  spair[0] = spair[1] = -1;
   if (stamps)
     for (int i = 0; i < BK_STAMP_SLOTS; ++i) tag[i] = -1;
   if (y0 + sh > height) sh = height - y0;

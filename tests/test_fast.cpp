@@ -413,7 +413,7 @@ StampCase stamp_vs_bands(const std::vector<float>& L, float R, float s, float ex
   float c[4] = {1.f / bk_span_area(L.data(), R, s), 0, 0, 0}, one[4] = {1, 0, 0, 0};
   bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c, 0, 4);
   int pair[BK_STAMP_PAIR];
-  pair[0] = pair[1] = pair[2] = -1;
+  pair[0] = pair[1] = -1;
   bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), slots.data(), pair);
   double d = 0, a = 0, e = 0;
   for (int r = 0; r < rows; ++r) {

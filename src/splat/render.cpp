@@ -165,9 +165,9 @@ constexpr float kZoneFraction = 0.25f;
 
 // The first layer whose upper bound is above R (the last for R above them
 // all, or NaN): upper is strictly increasing (plan_layers), so a binary
-// search gives the same layer as a scan from the front; it runs for every
-// particle several times a frame, and the scan cost ~70 instructions a call
-// at 16 layers.
+// search gives the same layer as a scan from the front (the scan cost ~70
+// instructions a call at 16 layers).  A frame's pixels take layers_of below,
+// a row at a time.
 int LayerPlan::layer_of(float R) const {
   const float* u = upper.data();
   return (int)(std::upper_bound(u, u + upper.size() - 1, R) - u);
