@@ -295,6 +295,15 @@ BK_FN float bk_band_bottom(int dy, int sr, int nsub, float oy, float hsub) {
  * stay the same or lower to four digits (docs/renderer.md, "Levels of
  * detail"). */
 #define BK_COARSE_SUBROWS 1
+/* ... and the ring class (profile rings and outline vertices) of a sprite
+ * 2 px smaller: the same tent, 2 level px wide, hides ring and vertex detail
+ * that a full-resolution sprite of the coarse sprite's radius shows.  At the
+ * default --detail 4 every coarse sprite (4-8 level px) so takes class 0 (3
+ * rings and 14 vertices for the benchmark's lens, instead of up to 6 and 28):
+ * 0.62x the coarse levels' instructions at 1080p R = 64; at --detail 8
+ * (8-16 level px) only 12-14 px change class (docs/renderer.md, "Levels of
+ * detail", for the errors). */
+#define BK_COARSE_RING_CLASS_OF(aR) BK_RING_CLASS_OF((aR) - 2.0f)
 
 /* Span path for one sprite.  Emits sprite rows dy in [dy0, dy1] (image rows
  * down, relative to the sprite's row) into D (D points at row dy0; rows
@@ -302,6 +311,7 @@ BK_FN float bk_band_bottom(int dy, int sr, int nsub, float oy, float hsub) {
  * below its row (oy = 0 on the pixel grid; coarse levels place merged
  * particles in between), colour c (already scaled by the particle's
  * normalisation), `subrows` bands per row (0: BK_SUBROWS_OF its radius),
+ * the rings and outline of ring class cls (-1: BK_RING_CLASS_OF its radius),
  * ch floats per difference entry (bk_span_add: 4, or 1 for a stamp).
  *
  * Each ring's outline is integrated exactly over each pixel row (or
@@ -311,10 +321,11 @@ BK_FN float bk_band_bottom(int dy, int sr, int nsub, float oy, float hsub) {
  * of its ring staircase (bk_span_area): its normalisation is O(1). */
 BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, float ey,
                           int dy0, int dy1, BK_GLOBAL float* D, int rstride, int width, float cx,
-                          float oy, const float* cc, int subrows, int ch) {
+                          float oy, const float* cc, int subrows, int cls, int ch) {
   const bk_float4 c = bk_f4(cc[0], cc[1], cc[2], cc[3]);
   float aRc = bk_fabs(R);
-  BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR) + BK_RING_CLASS_OF(aRc) * BK_R_SIZE;
+  if (cls < 0) cls = BK_RING_CLASS_OF(aRc);
+  BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR) + cls * BK_R_SIZE;
   int K = (int)rg[BK_R_COUNT];
   int M = (int)L[BK_L_NOUT];
   const int nsub = subrows > 0 ? subrows : BK_SUBROWS_OF(aRc);
@@ -364,7 +375,7 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
   }
   float px[BK_MAX_OUTLINE], py[BK_MAX_OUTLINE];
   int t = 0, b = 0;
-  int ost = (int)L[BK_L_OSTRIDE + BK_RING_CLASS_OF(aRc)];
+  int ost = (int)L[BK_L_OSTRIDE + cls];
   if (ost < 1) ost = 1;
   M /= ost;
   if (M < 3) return; /* no outline (a malformed lens block) */
@@ -414,10 +425,10 @@ BK_FN void bk_span_sprite(BK_CONST const float* L, float R, float s, float ex, f
 }
 
 /* The sum of a span-path sprite's weights: its ring staircase's area,
- * sum_k amp_k rho_k^2 * (the outline's area at this radius class) * R^2 s. */
-BK_FN float bk_span_area(BK_CONST const float* L, float R, float s) {
-  float aR = bk_fabs(R);
-  int cls = BK_RING_CLASS_OF(aR);
+ * sum_k amp_k rho_k^2 * (the outline's area at ring class cls) * R^2 s
+ * (cls -1: the class of its radius, as bk_span_sprite). */
+BK_FN float bk_span_area(BK_CONST const float* L, float R, float s, int cls) {
+  if (cls < 0) cls = BK_RING_CLASS_OF(bk_fabs(R));
   BK_CONST const float* rg = L + (R > 0.0f ? BK_L_RFAR : BK_L_RNEAR) + cls * BK_R_SIZE;
   int K = (int)rg[BK_R_COUNT];
   float acc = 0.0f;
@@ -504,10 +515,10 @@ BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, f
     BK_GLOBAL float* o = S + (dy + BK_STAMP_H) * BK_STAMP_COLS;
     for (int j = j0; j <= j1; ++j) o[j] = 0.0f;
   }
-  float area = bk_span_area(L, R, s);
+  float area = bk_span_area(L, R, s, -1);
   float c[4] = {area > 1.0e-12f ? 1.0f / area : 0.0f, 0.0f, 0.0f, 0.0f};
   bk_span_sprite(L, R, s, ex, ey, -h, h, S + (BK_STAMP_H - h) * BK_STAMP_COLS, BK_STAMP_COLS, BK_STAMP_COLS - 1,
-                 (float)(BK_STAMP_H + 1), 0.0f, c, 0, 1);
+                 (float)(BK_STAMP_H + 1), 0.0f, c, 0, -1, 1);
   for (int dy = -e; dy <= e; ++dy) {
     BK_GLOBAL const float* o = S + (dy + BK_STAMP_H) * BK_STAMP_COLS;
     int first = BK_STAMP_COLS, last = -1;
@@ -671,7 +682,7 @@ BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, 
 BK_FN float bk_particle_norm2(BK_CONST const float* L, float R, float s, float ex, float ey,
                               float span_radius) {
   if (bk_fabs(R) >= span_radius) {
-    float sum = bk_span_area(L, R, s);
+    float sum = bk_span_area(L, R, s, -1);
     return sum > 1.0e-12f ? 1.0f / sum : -1.0f;
   }
   return bk_particle_norm(L, R, s, ex, ey);
@@ -832,7 +843,7 @@ BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK
                     &shi[lay[p]]);
       float c[4] = {col[4 * p] * n, col[4 * p + 1] * n, col[4 * p + 2] * n, col[4 * p + 3] * n};
       bk_span_sprite(L, R, geo[4 * p + 1], geo[4 * p + 2], geo[4 * p + 3], dy0, dy1, Dl, rstride, width, cx,
-                     pos[2 * p + 1], c, BK_COARSE_SUBROWS, 4);
+                     pos[2 * p + 1], c, BK_COARSE_SUBROWS, BK_COARSE_RING_CLASS_OF(bk_fabs(R)), 4);
     }
   }
   for (int l = 0; l < nslots; ++l)
@@ -861,7 +872,7 @@ BK_FN void bk_norm_list(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_
                         int count) {
   for (int i = first; i < first + count; ++i) {
     if (nrm[i] == 0.0f) continue;
-    float sum = bk_span_area(L, geo[4 * i], geo[4 * i + 1]);
+    float sum = bk_span_area(L, geo[4 * i], geo[4 * i + 1], BK_COARSE_RING_CLASS_OF(bk_fabs(geo[4 * i])));
     nrm[i] = sum > 1.0e-12f ? 1.0f / sum : 0.0f;
   }
 }
@@ -940,7 +951,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       }
       if (bk_fabs(R) >= span_radius) {
         for (int k = 0; k < 4; ++k) c[k] *= n;
-        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, (float)cx, 0.0f, c, 0, 4);
+        bk_span_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, (float)cx, 0.0f, c, 0, -1, 4);
         continue;
       }
       int xa = cx - h < 0 ? 0 : cx - h, xb = cx + h > width - 1 ? width - 1 : cx + h;

@@ -142,20 +142,24 @@ TEST(LevelsOfDetail, UniformFrameStaysUniformAtItsBorder) {
 // the ring of blocks next to its centre) drawn at a coarse level keeps its
 // energy (1e-3) and centroid (0.05 px), and differs from the full-resolution
 // render by the coarse level's softer outline: relative L1 within 0.35 * 2^v / R (measured
-// 0.0059, 0.0099, 0.0049, 0.0046 for R = 24, 40, 60, -30).
+// 0.0059, 0.0099, 0.0049, 0.0046 for R = 24, 40, 60, -30 at --detail 8; at the
+// default 4, where R = 40 and 60 make the patch a highlight, 0.0198 and 0.0245
+// for R = 24 and -30, 0.0198 and 0.0150 with the coarse sprites' ring class
+// that of their own radius, BK_COARSE_RING_CLASS_OF).
 TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
   Camera cam = bt::artist_camera();
   cam.max_radius = 80;
   Lens l = preset("vintage");
-  struct C { float R; int x, y; };
-  for (C c : {C{24.f, 70, 60}, C{40.f, 100, 70}, C{60.f, 90, 80}, C{-30.f, 120, 60}}) {
+  struct C { float R; int x, y; float detail; };
+  for (C c : {C{24.f, 70, 60, 8.f}, C{40.f, 100, 70, 8.f}, C{60.f, 90, 80, 8.f}, C{-30.f, 120, 60, 8.f},
+              C{24.f, 70, 60, 4.f}, C{-30.f, 120, 60, 4.f}}) {
     bt::Frame f(220, 180, (float)cam.focus, 0, 0, 0, 0);
     float z = (float)bt::depth_for_radius(cam, c.R, f.w);
     for (int j = 0; j < 24; ++j)
       for (int i = 0; i < 24; ++i) f.set(c.x + i, c.y + j, 2.f, 1.f, 0.5f, z);
     const double E = 24 * 24 * 2.0;
     RenderStats st;
-    auto fast = render_opt(f, cam, l, 8.f, false, false, &st);
+    auto fast = render_opt(f, cam, l, c.detail, false, false, &st);
     auto full = render_opt(f, cam, l, 0.f, false, false);
     ASSERT_GT(st.lod_particles, 0) << "R " << c.R << ": no coarse level used";
     EXPECT_EQ(st.lod_highlights, 0) << "R " << c.R << ": the patch is no highlight";
@@ -174,7 +178,8 @@ TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
     double cx = mx[0] / e - mx[1] / ef, cy = my[0] / e - my[1] / ef;
     EXPECT_LT(std::hypot(cx, cy), 0.05) << "R " << c.R << " centroid shift";
     double rel = l1 / E, lim = 0.35 * (1 << v) / std::fabs(c.R);
-    std::printf("R %5.1f level %d: relative L1 vs full resolution %.4f (limit %.4f)\n", c.R, v, rel, lim);
+    std::printf("R %5.1f detail %g level %d: relative L1 vs full resolution %.4f (limit %.4f)\n", c.R, c.detail, v,
+                rel, lim);
     EXPECT_LT(rel, lim) << "R " << c.R;
   }
 }
@@ -303,13 +308,13 @@ static double span_sum_error(const std::vector<float>& L, float R, float s, floa
   int W = 4 * h + 8, rstride = 4 * (W + 1);
   std::vector<float> D((size_t)(2 * h + 1) * rstride, 0.f);
   float c[4] = {1, 1, 1, 1};
-  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c, 0, 4);
+  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, D.data(), rstride, W, W / 2 + 0.3f, oy, c, 0, -1, 4);
   double tot = 0;
   for (int r = 0; r <= 2 * h; ++r) {
     double a = 0;
     for (int x = 0; x < W; ++x) tot += (a += D[(size_t)r * rstride + 4 * x]);
   }
-  return std::fabs(tot / bk_span_area(L.data(), R, s) - 1);
+  return std::fabs(tot / bk_span_area(L.data(), R, s, -1) - 1);
 }
 
 // A large round sprite's bands are integrated directly (bk_ellipse_band, from
@@ -410,8 +415,8 @@ StampCase stamp_vs_bands(const std::vector<float>& L, float R, float s, float ex
                          std::vector<int>& tag, std::vector<float>& slots, std::vector<float>* stamped = nullptr) {
   const int h = bk_footprint(R), rs = 4 * (W + 1), rows = 2 * h + 1;
   std::vector<float> A((size_t)rows * rs, 0.f), B((size_t)rows * rs, 0.f);
-  float c[4] = {1.f / bk_span_area(L.data(), R, s), 0, 0, 0}, one[4] = {1, 0, 0, 0};
-  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c, 0, 4);
+  float c[4] = {1.f / bk_span_area(L.data(), R, s, -1), 0, 0, 0}, one[4] = {1, 0, 0, 0};
+  bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c, 0, -1, 4);
   int pair[BK_STAMP_PAIR];
   pair[0] = pair[1] = -1;
   bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), slots.data(), pair);
