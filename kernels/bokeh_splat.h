@@ -48,28 +48,22 @@ BK_FN float bk_particle_norm(BK_CONST const float* L, float R, float s, float ex
   return sum > 1.0e-12f ? 1.0f / sum : -1.0f;
 }
 
-/* Composite the per-layer accumulators of one pixel into out[4]. */
-BK_FN void bk_composite(const float* acc, int nlayers, float* out) {
-  float T = 1.0f;
-  float o0 = 0.0f, o1 = 0.0f, o2 = 0.0f, o3 = 0.0f;
-  for (int l = 0; l < nlayers; ++l) {
-    const float* a = acc + 4 * l;
-    float A = a[3];
-    if (A <= 0.0f && a[0] == 0.0f && a[1] == 0.0f && a[2] == 0.0f) continue;
-    /* where sprites of one layer overlap to more than full coverage, take their mean */
-    float k = A > 1.0f ? 1.0f / A : 1.0f;
-    float al = A * k;
-    al = al < 0.0f ? 0.0f : al; /* rounding in the row sums */
-    o0 += T * a[0] * k;
-    o1 += T * a[1] * k;
-    o2 += T * a[2] * k;
-    o3 += T * al;
-    T *= 1.0f - al;
-  }
-  out[0] = o0;
-  out[1] = o1;
-  out[2] = o2;
-  out[3] = o3;
+/* One layer of a pixel's front-to-back composite: its accumulated colour and
+ * coverage a[4] over what is in front, o[4] (the composite so far) and *T
+ * (the transmittance so far; 1 and o = 0 before the first layer). */
+BK_FN void bk_composite_step(BK_GLOBAL const float* a, BK_GLOBAL float* T, BK_GLOBAL float* o) {
+  float A = a[3];
+  if (A <= 0.0f && a[0] == 0.0f && a[1] == 0.0f && a[2] == 0.0f) return;
+  /* where sprites of one layer overlap to more than full coverage, take their mean */
+  float k = A > 1.0f ? 1.0f / A : 1.0f;
+  float al = A * k;
+  al = al < 0.0f ? 0.0f : al; /* rounding in the row sums */
+  float t = *T;
+  o[0] += t * a[0] * k;
+  o[1] += t * a[1] * k;
+  o[2] += t * a[2] * k;
+  o[3] += t * al;
+  *T = t * (1.0f - al);
 }
 
 /* ---------------------------------------------------------------------------
@@ -470,9 +464,9 @@ BK_FN float bk_span_area(BK_CONST const float* L, float R, float s, int cls) {
 
 /* Floats of scratch one stripe of sh rows takes (bk_stripe, bk_stripe_lod):
  * nslots layers of difference rows, then the stamps' room when drawn with
- * stamps.  The kernels and the C++ path size and place it with this. */
+ * stamps, then bk_stripe's composite rows (5 floats per column).  The kernels and the C++ path size and place it with this. */
 BK_FN size_t bk_stripe_scratch(int nslots, int sh, int width, int stamps) {
-  return (size_t)nslots * sh * 4 * (width + 1) + (stamps ? (size_t)BK_STAMP_SCRATCH : 0);
+  return (size_t)nslots * sh * 4 * (width + 1) + (stamps ? (size_t)BK_STAMP_SCRATCH : 0) + 5 * (size_t)width;
 }
 
 /* The radius of node n (of |R|). */
@@ -765,7 +759,7 @@ BK_FN void bk_rows_claim(BK_GLOBAL float* D, int rstride, int r0, int r1, int* l
 
 /* Level v's coordinate (margin 1) of full-resolution pixel centre x:
  * (x + 0.5) / 2^v + 0.5, the division as a multiply by 2^-v (exact, the
- * same value) */
+ * same value; bk_lod_fetch_row takes 2^-v once per row, the same value) */
 BK_FN float bk_lod_coord(int x, int v) { return ((float)x + 0.5f) * (1.0f / (float)(1 << v)) + 0.5f; }
 
 /* A coarse part's read-back for one full-resolution row y (m: its record):
@@ -783,20 +777,23 @@ BK_FN int bk_lod_row(BK_GLOBAL const int* m, BK_GLOBAL const int* flags, int y, 
   return f[y0] | f[y0 + 1];
 }
 
-/* Colour and coverage of a coarse part at full-resolution column x of the
- * row prepared by bk_lod_row, added to o[4]. */
-BK_FN void bk_lod_fetch(BK_GLOBAL const float* lod, BK_GLOBAL const int* m, int ra, int rb, float ty, int x,
-                        float* o) {
-  int v = m[BK_LP_LEVEL], lw = m[BK_LP_W];
-  float u = bk_lod_coord(x, v);
-  int x0 = (int)bk_floor(u);
-  float tx = u - (float)x0;
-  x0 = x0 < 0 ? 0 : (x0 > lw - 2 ? lw - 2 : x0);
-  BK_GLOBAL const float* a = lod + ra + 4 * x0;
-  BK_GLOBAL const float* b = lod + rb + 4 * x0;
-  const bk_float4 a0 = bk_ld4(a), b0 = bk_ld4(b);
-  const bk_float4 top = a0 + (bk_ld4(a + 4) - a0) * tx, bot = b0 + (bk_ld4(b + 4) - b0) * tx;
-  bk_st4(bk_ld4(o) + (top + (bot - top) * ty), o);
+/* Colour and coverage of a coarse part along the full-resolution row
+ * prepared by bk_lod_row, added to o[4 x] at every column x < width. */
+BK_FN void bk_lod_fetch_row(BK_GLOBAL const float* lod, BK_GLOBAL const int* m, int ra, int rb, float ty, int width,
+                            BK_GLOBAL float* o) {
+  const int v = m[BK_LP_LEVEL], lw = m[BK_LP_W];
+  const float iv = 1.0f / (float)(1 << v); /* as in bk_lod_coord */
+  for (int x = 0; x < width; ++x) {
+    float u = ((float)x + 0.5f) * iv + 0.5f;
+    int x0 = (int)bk_floor(u);
+    float tx = u - (float)x0;
+    x0 = x0 < 0 ? 0 : (x0 > lw - 2 ? lw - 2 : x0);
+    BK_GLOBAL const float* a = lod + ra + 4 * x0;
+    BK_GLOBAL const float* b = lod + rb + 4 * x0;
+    const bk_float4 a0 = bk_ld4(a), b0 = bk_ld4(b);
+    const bk_float4 top = a0 + (bk_ld4(a + 4) - a0) * tx, bot = b0 + (bk_ld4(b + 4) - b0) * tx;
+    bk_st4(bk_ld4(o + 4 * x) + (top + (bot - top) * ty), o + 4 * x);
+  }
 }
 
 /* One stripe of a coarse level: rows [y0, y0 + sh) of its width x height
@@ -971,20 +968,25 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   }
   /* prefix sums along each row, then the front-to-back composite, over the
    * slots and layers that hold something on the row (the others are zero
-   * there and the composite would skip them: the same result) */
+   * there and the composite would skip them: the same result), one live
+   * layer at a time along the whole row: its colour and coverage into the
+   * row buffer lb (the slot's prefix sums, then its coarse parts added),
+   * then its composite step at every pixel into the output row and the
+   * transmittance row Tr.  (Per pixel, all layers at once, the loops over
+   * layers and parts took twice the instructions.) */
+  BK_GLOBAL float* lb = sts + (stamps ? BK_STAMP_SCRATCH : 0);
+  BK_GLOBAL float* Tr = lb + 4 * width;
   for (int r = 0; r < sh; ++r) {
-    float acc[4 * BK_MAX_LAYERS], all[4 * BK_MAX_LAYERS];
     int act[BK_MAX_LAYERS], nact = 0;
     for (int l = 0; l < nslots; ++l)
       if (slo[l] <= r && r <= shi[l]) act[nact++] = l;
-    for (int i = 0; i < 4 * nslots; ++i) acc[i] = 0.0f;
     /* the coarse parts that hold something on this row */
     int ne = 0, el[BK_MAX_LAYERS * BK_LM_MAXPART], ep[BK_MAX_LAYERS * BK_LM_MAXPART];
     int ra[BK_MAX_LAYERS * BK_LM_MAXPART], rb[BK_MAX_LAYERS * BK_LM_MAXPART];
     float ty[BK_MAX_LAYERS * BK_LM_MAXPART];
     /* the layers live on this row, in composite order: live layer j reads
      * full-resolution slot lq[j] (-1: none, or nothing on this row) and the
-     * coarse parts e with el[e] == j */
+     * coarse parts e with el[e] == j (in order of e) */
     int nlive = 0, lq[BK_MAX_LAYERS];
     if (ncoarse == 0) {
       /* the slots are the layers, in order */
@@ -1005,34 +1007,26 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
         if (qa >= 0 || ne > first) lq[nlive++] = qa;
       }
     }
+    BK_GLOBAL float* op = out + 4 * (size_t)(y0 + r) * width;
     for (int x = 0; x < width; ++x) {
-      for (int j = 0; j < nact; ++j) {
-        int l = act[j];
-        BK_GLOBAL const float* d = D + l * lstride + r * rstride + 4 * x;
-        acc[4 * l] += d[0];
-        acc[4 * l + 1] += d[1];
-        acc[4 * l + 2] += d[2];
-        acc[4 * l + 3] += d[3];
-      }
-      const float* a = acc;
-      int na = nlayers;
-      if (ncoarse > 0 || nlive < nlayers) {
-        /* a live layer: its full-resolution slot plus its coarse parts */
-        for (int j = 0; j < nlive; ++j) {
-          if (lq[j] >= 0) bk_st4(bk_ld4(acc + 4 * lq[j]), all + 4 * j);
-          else bk_st4(bk_f4(0.0f, 0.0f, 0.0f, 0.0f), all + 4 * j);
+      bk_st4(bk_f4(0.0f, 0.0f, 0.0f, 0.0f), op + 4 * x);
+      Tr[x] = 1.0f;
+    }
+    int e = 0;
+    for (int j = 0; j < nlive; ++j) {
+      if (lq[j] >= 0) {
+        BK_GLOBAL const float* d = D + lq[j] * lstride + r * rstride;
+        bk_float4 a = bk_f4(0.0f, 0.0f, 0.0f, 0.0f);
+        for (int x = 0; x < width; ++x) {
+          a = a + bk_ld4(d + 4 * x);
+          bk_st4(a, lb + 4 * x);
         }
-        for (int e = 0; e < ne; ++e) bk_lod_fetch(lod, lmeta + ep[e], ra[e], rb[e], ty[e], x, all + 4 * el[e]);
-        a = all;
-        na = nlive;
+      } else {
+        for (int x = 0; x < width; ++x) bk_st4(bk_f4(0.0f, 0.0f, 0.0f, 0.0f), lb + 4 * x);
       }
-      float o[4];
-      bk_composite(a, na, o);
-      BK_GLOBAL float* op = out + 4 * ((y0 + r) * width + x);
-      op[0] = o[0];
-      op[1] = o[1];
-      op[2] = o[2];
-      op[3] = o[3];
+      for (; e < ne && el[e] == j; ++e)
+        bk_lod_fetch_row(lod, lmeta + ep[e], ra[e], rb[e], ty[e], width, lb);
+      for (int x = 0; x < width; ++x) bk_composite_step(lb + 4 * x, Tr + x, op + 4 * x);
     }
   }
 }

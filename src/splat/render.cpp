@@ -1429,7 +1429,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
         ++a.n;
       });
       Out& o = rows[r];
-      // level coordinates (margin 1, bk_lod_fetch): full-resolution position fx -> fx / B + 0.5
+      // level coordinates (margin 1, bk_lod_fetch_row): full-resolution position fx -> fx / B + 0.5
       auto emit = [&](const float* c, const float* g4, double fx, double fy, int sl) {
         for (int k = 0; k < 4; ++k) o.col.push_back(c[k]);
         o.geo.push_back(g4[0] / B);
