@@ -787,9 +787,11 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
   P.nrm.resize(2 * np);
   P.lay.resize(2 * np);
   parallel_for(P.ph, threads, [&](int gy, int) {
+    // (the padding repeats the edge pixels: x = gx - pad, clamped to the row)
+    const size_t srow = (size_t)std::clamp(gy - P.pad, 0, h - 1) * w, prow = np + (size_t)gy * P.pw;
     for (int gx = 0; gx < P.pw; ++gx) {
-      int x = std::clamp(gx - P.pad, 0, w - 1), y = std::clamp(gy - P.pad, 0, h - 1);
-      size_t s = (size_t)y * w + x, p = np + (size_t)gy * P.pw + gx;
+      const int x = gx < P.pad ? 0 : (gx - P.pad < w ? gx - P.pad : w - 1);
+      const size_t s = srow + x, p = prow + gx;
       if (hl[s] < 0) {  // no hidden particle here: an empty slot
         static const float zero[4] = {0.f, 0.f, 0.f, 0.f};
         std::memcpy(&P.col[4 * p], zero, sizeof zero);
@@ -1130,19 +1132,6 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
     add_hidden_background(P, rgba, guide, R, valid, plan, lpx, threads, fill_hidden && P.nlayers > 1, es, st);
   if (soft_layers) add_soft_shares(P, guide, plan, threads, st);
   return P;
-}
-
-// The largest footprint per particle row of the grids, and overall.
-void grid_reach(Particles& P, int threads) {
-  P.rowmax.assign((size_t)P.ph * P.ngrids, 0);
-  parallel_for(P.ph * P.ngrids, threads, [&](int row, int) {  // row = grid * ph + gy
-    int m = 0;
-    for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
-      if (P.nrm[p] != 0.f) m = std::max(m, bk_footprint(P.geo[4 * p]));
-    P.rowmax[row] = m;
-  });
-  P.rmax = 0;
-  for (int m : P.rowmax) P.rmax = std::max(P.rmax, m);
 }
 
 // floor(a / 2^v) for any a, by shifts: no integer division (tens of cycles)
@@ -1490,10 +1479,14 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     st.lod_particles += (long)n;
     P.levels.push_back(std::move(Lv));
   }
-  // the full-resolution grids keep the level-0 layers and the highlights, by slot
+  // the full-resolution grids keep the level-0 layers and the highlights, by
+  // slot; in the same pass, the largest footprint per particle row of what
+  // they keep (P.rowmax, row = grid * ph + gy), and overall (P.rmax)
   std::vector<long> kept(threads, 0);
+  P.rowmax.assign((size_t)nrows_all, 0);
   parallel_for(nrows_all, threads, [&](int row, int worker) {
     long k = 0;
+    int m = 0;
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p) {
       int l = P.lay[p];
       bool coarse_p = plev[p] != 0 && plev[p] != kNoLevel;
@@ -1503,9 +1496,11 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       } else {
         P.lay[p] = fslot[l] >= 0 ? fslot[l] : 0;  // (nrm 0 where a layer has no slot)
         k += coarse_p;
+        if (P.nrm[p] != 0.f) m = std::max(m, bk_footprint(P.geo[4 * p]));
       }
     }
     kept[worker] += k;
+    P.rowmax[row] = m;
   });
   for (long k : kept) st.lod_highlights += k;
   if (P.nslots == 0) {
@@ -1515,8 +1510,10 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     GridVec<float>().swap(P.geo);
     GridVec<float>().swap(P.nrm);
     GridVec<int>().swap(P.lay);
+    P.rowmax.clear();
   }
-  grid_reach(P, threads);
+  P.rmax = 0;
+  for (int m : P.rowmax) P.rmax = std::max(P.rmax, m);
 }
 
 constexpr int kStripe = 32;
