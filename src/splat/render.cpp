@@ -1516,7 +1516,16 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
   for (int m : P.rowmax) P.rmax = std::max(P.rmax, m);
 }
 
-constexpr int kStripe = 32;
+// Output rows per stripe (one task, or one work-item; the pixels do not
+// depend on it).  A sprite reaches up to ~9 rows beyond its stripe, so the
+// particles of those rows are visited, and their stamps built, by two
+// stripes: on the C++ path 64 rows took 0.97x the frame's instructions of 32
+// (1080p full-lens frame at R = 64; 0.99x for 128, with fewer tasks to
+// balance) and 0.82x the stripes' median time at R = 8 in four interleaved
+// pairs.  PoCL keeps 32: with 64 its R = 8 stripes took 1.4x as long
+// (17 work-items in batches of 16 leave a core idle).
+constexpr int kStripe = 64;
+constexpr int kStripeCl = 32;
 
 // The C++ path's two stripe functions, each with everything it calls inlined
 // (flatten), built twice: for any x86-64 and, on x86-64, for AVX2, chosen per
@@ -1699,12 +1708,12 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
   int total = 0;
-  for (const Level& Lv : P.levels) total += (Lv.lh + kStripe - 1) / kStripe;
-  const int nstripes = (P.h + kStripe - 1) / kStripe;
+  for (const Level& Lv : P.levels) total += (Lv.lh + kStripeCl - 1) / kStripeCl;
+  const int nstripes = (P.h + kStripeCl - 1) / kStripeCl;
   total += nstripes;
   Progress prog("render (opencl)", total);
   int done = 0;
-  int sh = kStripe;
+  int sh = kStripeCl;
   cl_kernel kl = rt.kernel("bk_stripes_lod");
   for (size_t i = 0; i < P.levels.size(); ++i) {
     const Level& Lv = P.levels[i];
@@ -1723,7 +1732,7 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
     set_arg(kl, 21, sizeof(cl_mem), blodflags.ptr());
     set_arg(kl, 22, sizeof(int), &fbase);
     ClBuffer scr;
-    run_stripes(rt, kl, (Lv.lh + kStripe - 1) / kStripe, bk_stripe_scratch(Lv.nslots, kStripe, Lv.lw, 0) * 4, 16,
+    run_stripes(rt, kl, (Lv.lh + kStripeCl - 1) / kStripeCl, bk_stripe_scratch(Lv.nslots, kStripeCl, Lv.lw, 0) * 4, 16,
                 scr, 18, prog, done);
   }
   double t2 = now_ms();
@@ -1746,7 +1755,7 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(ks, 21, sizeof(int), &sh);
   set_arg(ks, 25, sizeof(cl_mem), bout.ptr());
   ClBuffer scr;
-  run_stripes(rt, ks, nstripes, bk_stripe_scratch(P.nslots, kStripe, P.w, P.stamps) * 4, 22, scr, 24, prog, done);
+  run_stripes(rt, ks, nstripes, bk_stripe_scratch(P.nslots, kStripeCl, P.w, P.stamps) * 4, 22, scr, 24, prog, done);
   prog.finish();
   BK_CL(clEnqueueReadBuffer(rt.queue(), bout.get(), CL_TRUE, 0, n * 16, out.data(), 0, nullptr, nullptr));
   st.ms_gather = now_ms() - t1;
