@@ -1592,7 +1592,10 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   }
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
-  std::vector<float> lod(std::max<size_t>(P.lod_floats, 1), 0.f);
+  // (every row of every coarse layer image, and its flag, is written by its
+  // level's stripe; the stripes' scratch is written before it is read:
+  // neither is cleared first)
+  GridVec<float> lod = uninit_huge<float>(std::max<size_t>(P.lod_floats, 1));
   std::vector<int> lodflags(std::max<size_t>(P.lod_rows, 1), 0);
   int total = 0;
   for (const Level& Lv : P.levels) total += (Lv.lh + kStripe - 1) / kStripe;
@@ -1600,7 +1603,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   total += nstripes;
   Progress prog("render (cpu)", total);
   std::atomic<int> done{0};
-  std::vector<std::vector<float>> bufs(threads);
+  std::vector<GridVec<float>> bufs(threads);
   // the coarse levels' stripes, all levels in one pool (a level of a few
   // stripes would leave a thread idle at its end): level, stripe
   std::vector<std::pair<int, int>> lod_tasks;
@@ -1611,7 +1614,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
     const int si = lod_tasks[task].second;
     const size_t scratch = bk_stripe_scratch(Lv.nslots, kStripe, Lv.lw, 0);
     auto& D = bufs[worker];
-    if (D.size() < scratch) D.resize(scratch);
+    if (D.size() < scratch) D = uninit_huge<float>(scratch);
     stripe_lod(P, Lv, si * kStripe, D.data(), lod.data(), lodflags.data());
     prog.update(++done);
   });
@@ -1620,7 +1623,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   const size_t scratch = bk_stripe_scratch(P.nslots, kStripe, P.w, P.stamps);
   parallel_for(nstripes, threads, [&](int si, int worker) {
     auto& D = bufs[worker];
-    if (D.size() < scratch) D.resize(scratch);
+    if (D.size() < scratch) D = uninit_huge<float>(scratch);
     stripe(P, lod.data(), lodflags.data(), si * kStripe, D.data(), out.data());
     prog.update(++done);
   });
