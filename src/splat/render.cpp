@@ -1173,15 +1173,28 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
   std::vector<unsigned> rowlev(nrows_all, 0);
   auto row_has = [&](int g, int gy, int v) { return (rowlev[(size_t)g * P.ph + gy] >> v & 1u) != 0; };
   parallel_for(nrows_all, threads, [&](int row, int worker) {
+    // (the arrays and the level rule in locals, and the layers' levels as
+    // bits: a byte store may alias anything, so the compiler reloaded them
+    // after each plev store; 2.5x the instructions)
+    const float* nrm = P.nrm.data();
+    const float* geo = P.geo.data();
+    const int* lay = P.lay.data();
+    unsigned char* pl = plev.data();
+    const LevelRule rule = lr;
+    unsigned levs[BK_MAX_LAYERS] = {0};
     unsigned bits = 0;
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
-      if (P.nrm[p] != 0.f) {
-        int v = lr.of(P.geo[4 * p]);
-        plev[p] = (unsigned char)v;
-        has_w[worker][(size_t)P.lay[p] * NL + v] = 1;
+      if (nrm[p] != 0.f) {
+        const int v = rule.of(geo[4 * p]);
+        pl[p] = (unsigned char)v;
+        levs[lay[p]] |= 1u << v;
         bits |= 1u << v;
       }
     rowlev[row] = bits;
+    if (bits)
+      for (int l = 0; l < P.nlayers; ++l)
+        for (int v = 0; v < NL; ++v)
+          if (levs[l] >> v & 1u) has_w[worker][(size_t)l * NL + v] = 1;
   });
   std::vector<unsigned char> has((size_t)P.nlayers * NL, 0);
   for (auto& h : has_w)
@@ -1286,15 +1299,25 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     parallel_for(nrows_all, threads, [&](int row, int worker) {
       if ((rowlev[row] >> 1) == 0) return;  // no coarse particle in this row
       const int gy = std::min(std::max(row % P.ph, fy0), fy1 - 1);
+      // (per level, the threshold row in a local: the byte stores below may
+      // alias anything, so the compiler reloaded the tables per particle)
+      const double* trow[kMaxLevel + 1] = {nullptr};
+      int tbx0[kMaxLevel + 1] = {0};
+      for (int v = 1; v <= vmax; ++v)
+        if (!thr[v].t.empty()) {
+          trow[v] = thr[v].t.data() + (size_t)((gy >> v) - thr[v].by0) * thr[v].w;
+          tbx0[v] = thr[v].bx0;
+        }
+      const unsigned char* pl = plev.data() + (size_t)row * P.pw;
+      const float* wc = weight_col + (size_t)row * P.pw * 4;
       for (int gx = 0; gx < P.pw; ++gx) {
-        size_t p = (size_t)row * P.pw + gx;
-        const int v = plev[p];
+        const int v = pl[gx];
         if (v == 0 || v == kNoLevel) continue;
-        double e = particle_energy(&weight_col[4 * p]);
+        double e = particle_energy(&wc[4 * gx]);
         if (!(e > 0.0)) continue;
-        const Thresholds& T = thr[v];
         // (both coordinates >= 0: shifts for the divisions by 2^v)
-        if (e > T.t[(size_t)((gy >> v) - T.by0) * T.w + (std::min(std::max(gx, fx0), fx1 - 1) >> v) - T.bx0]) {
+        if (e > trow[v][(std::min(std::max(gx, fx0), fx1 - 1) >> v) - tbx0[v]]) {
+          const size_t p = (size_t)row * P.pw + gx;
           keep[p] = 1;
           hi_rows[worker][P.lay[p]] = 1;
         }
