@@ -464,7 +464,8 @@ BK_FN float bk_span_area(BK_CONST const float* L, float R, float s, int cls) {
 
 /* Floats of scratch one stripe of sh rows takes (bk_stripe, bk_stripe_lod):
  * nslots layers of difference rows, then the stamps' room when drawn with
- * stamps, then bk_stripe's composite rows (5 floats per column).  The kernels and the C++ path size and place it with this. */
+ * stamps, then bk_stripe's composite rows (5 floats per column).  The
+ * kernels and the C++ path size and place it with this. */
 BK_FN size_t bk_stripe_scratch(int nslots, int sh, int width, int stamps) {
   return (size_t)nslots * sh * 4 * (width + 1) + (stamps ? (size_t)BK_STAMP_SCRATCH : 0) + 5 * (size_t)width;
 }
@@ -757,10 +758,11 @@ BK_FN void bk_rows_claim(BK_GLOBAL float* D, int rstride, int r0, int r1, int* l
   }
 }
 
-/* Level v's coordinate (margin 1) of full-resolution pixel centre x:
- * (x + 0.5) / 2^v + 0.5, the division as a multiply by 2^-v (exact, the
- * same value; bk_lod_fetch_row takes 2^-v once per row, the same value) */
-BK_FN float bk_lod_coord(int x, int v) { return ((float)x + 0.5f) * (1.0f / (float)(1 << v)) + 0.5f; }
+/* Level coordinate (margin 1) of full-resolution pixel centre x, iv = 2^-v
+ * for level v: (x + 0.5) / 2^v + 0.5, the division as a multiply by 2^-v
+ * (exact, the same value) */
+BK_FN float bk_lod_coord_iv(int x, float iv) { return ((float)x + 0.5f) * iv + 0.5f; }
+BK_FN float bk_lod_coord(int x, int v) { return bk_lod_coord_iv(x, 1.0f / (float)(1 << v)); }
 
 /* A coarse part's read-back for one full-resolution row y (m: its record):
  * the two level rows it interpolates (offsets into lod) and the weight of
@@ -782,9 +784,9 @@ BK_FN int bk_lod_row(BK_GLOBAL const int* m, BK_GLOBAL const int* flags, int y, 
 BK_FN void bk_lod_fetch_row(BK_GLOBAL const float* lod, BK_GLOBAL const int* m, int ra, int rb, float ty, int width,
                             BK_GLOBAL float* o) {
   const int v = m[BK_LP_LEVEL], lw = m[BK_LP_W];
-  const float iv = 1.0f / (float)(1 << v); /* as in bk_lod_coord */
+  const float iv = 1.0f / (float)(1 << v); /* (once per row) */
   for (int x = 0; x < width; ++x) {
-    float u = ((float)x + 0.5f) * iv + 0.5f;
+    float u = bk_lod_coord_iv(x, iv);
     int x0 = (int)bk_floor(u);
     float tx = u - (float)x0;
     x0 = x0 < 0 ? 0 : (x0 > lw - 2 ? lw - 2 : x0);

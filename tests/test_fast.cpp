@@ -144,8 +144,8 @@ TEST(LevelsOfDetail, UniformFrameStaysUniformAtItsBorder) {
 // render by the coarse level's softer outline: relative L1 within 0.35 * 2^v / R (measured
 // 0.0059, 0.0099, 0.0049, 0.0046 for R = 24, 40, 60, -30 at --detail 8; at the
 // default 4, where R = 40 and 60 make the patch a highlight, 0.0198 and 0.0245
-// for R = 24 and -30, 0.0198 and 0.0150 with the coarse sprites' ring class
-// that of their own radius, BK_COARSE_RING_CLASS_OF).
+// for R = 24 and -30; 0.0198 and 0.0150 before BK_COARSE_RING_CLASS_OF, when a
+// coarse sprite took its own radius's ring class).
 TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
   Camera cam = bt::artist_camera();
   cam.max_radius = 80;

@@ -790,7 +790,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     // (the padding repeats the edge pixels: x = gx - pad, clamped to the row)
     const size_t srow = (size_t)std::clamp(gy - P.pad, 0, h - 1) * w, prow = np + (size_t)gy * P.pw;
     for (int gx = 0; gx < P.pw; ++gx) {
-      const int x = gx < P.pad ? 0 : (gx - P.pad < w ? gx - P.pad : w - 1);
+      const int x = std::clamp(gx - P.pad, 0, w - 1);
       const size_t s = srow + x, p = prow + gx;
       if (hl[s] < 0) {  // no hidden particle here: an empty slot
         static const float zero[4] = {0.f, 0.f, 0.f, 0.f};
@@ -1549,6 +1549,8 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
 // (17 work-items in batches of 16 leave a core idle).
 constexpr int kStripe = 64;
 constexpr int kStripeCl = 32;
+// stripes of sh rows over a frame of `rows`
+int stripe_count(int rows, int sh) { return (rows + sh - 1) / sh; }
 
 // The C++ path's two stripe functions, each with everything it calls inlined
 // (flatten), built twice: for any x86-64 and, on x86-64, for AVX2, chosen per
@@ -1621,8 +1623,8 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   GridVec<float> lod = uninit_huge<float>(std::max<size_t>(P.lod_floats, 1));
   std::vector<int> lodflags(std::max<size_t>(P.lod_rows, 1), 0);
   int total = 0;
-  for (const Level& Lv : P.levels) total += (Lv.lh + kStripe - 1) / kStripe;
-  const int nstripes = (P.h + kStripe - 1) / kStripe;
+  for (const Level& Lv : P.levels) total += stripe_count(Lv.lh, kStripe);
+  const int nstripes = stripe_count(P.h, kStripe);
   total += nstripes;
   Progress prog("render (cpu)", total);
   std::atomic<int> done{0};
@@ -1631,7 +1633,7 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   // stripes would leave a thread idle at its end): level, stripe
   std::vector<std::pair<int, int>> lod_tasks;
   for (int i = 0; i < (int)P.levels.size(); ++i)
-    for (int si = 0; si < (P.levels[i].lh + kStripe - 1) / kStripe; ++si) lod_tasks.emplace_back(i, si);
+    for (int si = 0; si < stripe_count(P.levels[i].lh, kStripe); ++si) lod_tasks.emplace_back(i, si);
   parallel_for((int)lod_tasks.size(), threads, [&](int task, int worker) {
     const Level& Lv = P.levels[lod_tasks[task].first];
     const int si = lod_tasks[task].second;
@@ -1733,13 +1735,13 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   BK_CL(clFinish(rt.queue()));
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
+  int sh = kStripeCl;
   int total = 0;
-  for (const Level& Lv : P.levels) total += (Lv.lh + kStripeCl - 1) / kStripeCl;
-  const int nstripes = (P.h + kStripeCl - 1) / kStripeCl;
+  for (const Level& Lv : P.levels) total += stripe_count(Lv.lh, sh);
+  const int nstripes = stripe_count(P.h, sh);
   total += nstripes;
   Progress prog("render (opencl)", total);
   int done = 0;
-  int sh = kStripeCl;
   cl_kernel kl = rt.kernel("bk_stripes_lod");
   for (size_t i = 0; i < P.levels.size(); ++i) {
     const Level& Lv = P.levels[i];
@@ -1758,7 +1760,7 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
     set_arg(kl, 21, sizeof(cl_mem), blodflags.ptr());
     set_arg(kl, 22, sizeof(int), &fbase);
     ClBuffer scr;
-    run_stripes(rt, kl, (Lv.lh + kStripeCl - 1) / kStripeCl, bk_stripe_scratch(Lv.nslots, kStripeCl, Lv.lw, 0) * 4, 16,
+    run_stripes(rt, kl, stripe_count(Lv.lh, sh), bk_stripe_scratch(Lv.nslots, sh, Lv.lw, 0) * 4, 16,
                 scr, 18, prog, done);
   }
   double t2 = now_ms();
@@ -1781,7 +1783,7 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(ks, 21, sizeof(int), &sh);
   set_arg(ks, 25, sizeof(cl_mem), bout.ptr());
   ClBuffer scr;
-  run_stripes(rt, ks, nstripes, bk_stripe_scratch(P.nslots, kStripeCl, P.w, P.stamps) * 4, 22, scr, 24, prog, done);
+  run_stripes(rt, ks, nstripes, bk_stripe_scratch(P.nslots, sh, P.w, P.stamps) * 4, 22, scr, 24, prog, done);
   prog.finish();
   BK_CL(clEnqueueReadBuffer(rt.queue(), bout.get(), CL_TRUE, 0, n * 16, out.data(), 0, nullptr, nullptr));
   st.ms_gather = now_ms() - t1;
