@@ -470,6 +470,12 @@ BK_FN size_t bk_stripe_scratch(int nslots, int sh, int width, int stamps) {
   return (size_t)nslots * sh * 4 * (width + 1) + (stamps ? (size_t)BK_STAMP_SCRATCH : 0) + 5 * (size_t)width;
 }
 
+/* Whether a full-resolution sprite of radius R is added from stamps (when
+ * the frame draws with them): the span path's, below BK_STAMP_RMAX. */
+BK_FN int bk_stamped(float R, float span_radius) {
+  return bk_fabs(R) >= span_radius && bk_fabs(R) < BK_STAMP_RMAX;
+}
+
 /* The radius of node n (of |R|). */
 BK_FN float bk_stamp_node(int n) {
   return n < BK_STAMP_NFINE ? (float)n * (1.0f / BK_STAMP_IDR_FINE)
@@ -545,10 +551,11 @@ BK_FN void bk_stamp_row_cols(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs
 /* The last pair of stamps a stripe added (bk_stamp_sprite): pc[0], pc[1]
  * their slots (-1: none yet), then per row dy in [-h, h] (h their larger
  * footprint, which the slots' nodes fix) at 2 + 2 (dy + BK_STAMP_H) its
- * columns (bk_stamp_row_cols).  Neighbouring particles mostly take the same
- * pair (the same radius bin and squeeze node), and then share the rows'
- * columns. */
-#define BK_STAMP_PAIR (2 + 2 * BK_STAMP_ROWS)
+ * columns (bk_stamp_row_cols), then the lower node's key and h.  Neighbouring
+ * particles mostly take the same pair (the same radius bin and squeeze node),
+ * and then share the slots and the rows' columns. */
+#define BK_STAMP_PAIR (4 + 2 * BK_STAMP_ROWS)
+#define BK_STAMP_PAIR_KEY (2 + 2 * BK_STAMP_ROWS)
 
 /* Adds colour cc times the blend (1 - t) A + t B of two stamps over sprite
  * rows [dy0, dy1] (D at row dy0, rows rstride apart) about column cx, h the
@@ -630,43 +637,57 @@ BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, 
   const int iqx = (int)bk_floor((1.0f - s) * ex * BK_STAMP_IDQ + 0.5f);
   const int iqy = (int)bk_floor((1.0f - s) * ey * BK_STAMP_IDQ + 0.5f);
   const int qkey = (iqx + 512) * 1024 + (iqy + 512);
-  /* the bin's class: its middle's, which is its lower node's, since the
-   * band path's classes (rings, outline points, sub-rows) change only at
-   * nodes (Stamps.ClassesChangeOnlyAtNodes) */
-  const int bin = bk_stamp_class(bk_stamp_node(n));
+  const int neg = R < 0.0f;
+  /* the lower node's key fixes the pair: the last pair's again, its slots
+   * still hold it (only a sprite's own misses redraw a slot, and the last
+   * sprite's pair is this one) */
+  const int key0 = (n * 4 + neg) * 1048576 + qkey;
   BK_GLOBAL const float* st[2];
-  int sl[2], miss = 0;
-  for (int m = 0; m < 2; ++m) {
-    /* so only the upper node can start another class; then it is drawn in
-     * the bin's class, a hair inside the bin (alt) */
-    float an = bk_stamp_node(n + m);
-    int alt = m == 1 && bk_stamp_class(an) != bin;
-    if (alt) an -= BK_STAMP_NUDGE;
-    int key = (((n + m) * 2 + alt) * 2 + (R < 0.0f)) * 1048576 + qkey;
-    /* direct-mapped; the two nodes never share a slot (73 and 73 +- 511 are
-     * not multiples of the slot count) */
-    int slot = (int)((unsigned)((n + m) * 73 + alt * 511 + (R < 0.0f) * 257 + iqx * 31 + iqy * 17) &
-                     (unsigned)(BK_STAMP_SLOTS - 1));
-    BK_GLOBAL float* S = sts + slot * BK_STAMP_SLOT;
-    if (tag[slot] != key) {
-      float qex, qey;
-      float qs = bk_stamp_squeeze(iqx, iqy, &qex, &qey);
-      bk_stamp_build(L, sg * an, qs, qex, qey, S);
-      tag[slot] = key;
-      miss = 1;
+  int hn;
+  if (pc[0] >= 0 && pc[BK_STAMP_PAIR_KEY] == key0) {
+    st[0] = sts + pc[0] * BK_STAMP_SLOT;
+    st[1] = sts + pc[1] * BK_STAMP_SLOT;
+    hn = pc[BK_STAMP_PAIR_KEY + 1];
+  } else {
+    /* the bin's class: its middle's, which is its lower node's, since the
+     * band path's classes (rings, outline points, sub-rows) change only at
+     * nodes (Stamps.ClassesChangeOnlyAtNodes) */
+    const int bin = bk_stamp_class(bk_stamp_node(n));
+    int sl[2], miss = 0;
+    for (int m = 0; m < 2; ++m) {
+      /* so only the upper node can start another class; then it is drawn in
+       * the bin's class, a hair inside the bin (alt) */
+      float an = bk_stamp_node(n + m);
+      int alt = m == 1 && bk_stamp_class(an) != bin;
+      if (alt) an -= BK_STAMP_NUDGE;
+      int key = (((n + m) * 2 + alt) * 2 + neg) * 1048576 + qkey;
+      /* direct-mapped; the two nodes never share a slot (73 and 73 +- 511 are
+       * not multiples of the slot count) */
+      int slot = (int)((unsigned)((n + m) * 73 + alt * 511 + neg * 257 + iqx * 31 + iqy * 17) &
+                       (unsigned)(BK_STAMP_SLOTS - 1));
+      BK_GLOBAL float* S = sts + slot * BK_STAMP_SLOT;
+      if (tag[slot] != key) {
+        float qex, qey;
+        float qs = bk_stamp_squeeze(iqx, iqy, &qex, &qey);
+        bk_stamp_build(L, sg * an, qs, qex, qey, S);
+        tag[slot] = key;
+        miss = 1;
+      }
+      st[m] = S;
+      sl[m] = slot;
     }
-    st[m] = S;
-    sl[m] = slot;
-  }
-  const int hn = bk_footprint(bk_stamp_node(n + 1));
-  /* the pair's row columns, unless they are the last pair's (a slot's
-   * content, and with it the nodes and hn, changes only when a sprite misses
-   * it, and then that sprite's pair is the last) */
-  if (miss || pc[0] != sl[0] || pc[1] != sl[1]) {
-    for (int dy = -hn; dy <= hn; ++dy)
-      bk_stamp_row_cols(st[0], st[1], hn, dy, &pc[2 + 2 * (dy + BK_STAMP_H)], &pc[3 + 2 * (dy + BK_STAMP_H)]);
-    pc[0] = sl[0];
-    pc[1] = sl[1];
+    hn = bk_footprint(bk_stamp_node(n + 1));
+    /* the pair's row columns, unless they are the last pair's (a slot's
+     * content, and with it the nodes and hn, changes only when a sprite misses
+     * it, and then that sprite's pair is the last) */
+    if (miss || pc[0] != sl[0] || pc[1] != sl[1]) {
+      for (int dy = -hn; dy <= hn; ++dy)
+        bk_stamp_row_cols(st[0], st[1], hn, dy, &pc[2 + 2 * (dy + BK_STAMP_H)], &pc[3 + 2 * (dy + BK_STAMP_H)]);
+      pc[0] = sl[0];
+      pc[1] = sl[1];
+    }
+    pc[BK_STAMP_PAIR_KEY] = key0;
+    pc[BK_STAMP_PAIR_KEY + 1] = hn;
   }
   const int sy0 = dy0 > -hn ? dy0 : -hn, sy1 = dy1 < hn ? dy1 : hn;
   if (sy0 <= sy1)
@@ -685,15 +706,18 @@ BK_FN float bk_particle_norm2(BK_CONST const float* L, float R, float s, float e
 
 /* Normalisation of the particles [first, first + count): a run of particles
  * with identical geometry (a flat region, the sky) shares one computation.
- * nrm holds 1 for a valid particle on entry, 0 for an invalid one. */
+ * nrm holds 1 for a valid particle on entry, 0 for an invalid one.  With
+ * stamps, a sprite bk_stripe adds from stamps (unit stamps, its colour not
+ * scaled by nrm) keeps the 1. */
 #define BK_NORM_RUN 32
 BK_FN void bk_norm_run(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_GLOBAL float* nrm,
-                       int first, int count, float span_radius) {
+                       int first, int count, float span_radius, int stamps) {
   float pR = 0.0f, ps = 0.0f, pex = 0.0f, pey = 0.0f, pn = 0.0f;
   int have = 0;
   for (int i = first; i < first + count; ++i) {
     if (nrm[i] == 0.0f) continue;
     float R = geo[4 * i], s = geo[4 * i + 1], ex = geo[4 * i + 2], ey = geo[4 * i + 3];
+    if (stamps && bk_stamped(R, span_radius)) continue;
     if (!(have && R == pR && s == ps && ex == pex && ey == pey)) {
       pn = bk_particle_norm2(L, R, s, ex, ey, span_radius);
       pR = R; ps = s; pex = ex; pey = ey;
@@ -944,7 +968,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
         continue;
       }
       float s = geo[4 * p + 1], ex = geo[4 * p + 2], ey = geo[4 * p + 3];
-      if (stamps && bk_fabs(R) >= span_radius && bk_fabs(R) < BK_STAMP_RMAX) {
+      if (stamps && bk_stamped(R, span_radius)) {
         bk_stamp_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, cx, c, tag, sts, spair);
         continue;
       }

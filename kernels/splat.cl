@@ -6,10 +6,10 @@
 
 /* Per-particle normalisation, BK_NORM_RUN particles per work-item. */
 __kernel void bk_norm(__constant const float* L, __global const float* geo,
-                      __global float* nrm, int n, float span_radius) {
+                      __global float* nrm, int n, float span_radius, int stamps) {
   int first = get_global_id(0) * BK_NORM_RUN;
   if (first >= n) return;
-  bk_norm_run(L, geo, nrm, first, n - first < BK_NORM_RUN ? n - first : BK_NORM_RUN, span_radius);
+  bk_norm_run(L, geo, nrm, first, n - first < BK_NORM_RUN ? n - first : BK_NORM_RUN, span_radius, stamps);
 }
 
 /* Normalisation of coarse-level particles, BK_NORM_RUN per work-item. */

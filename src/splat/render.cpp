@@ -1606,7 +1606,8 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   parallel_for((n + 4095) / 4096, threads, [&](int chunk, int) {
     int e = std::min(n, (chunk + 1) * 4096);
     for (int p = chunk * 4096; p < e; p += BK_NORM_RUN)
-      bk_norm_run(P.L.data(), P.geo.data(), P.nrm.data(), p, std::min(BK_NORM_RUN, e - p), P.span_radius);
+      bk_norm_run(P.L.data(), P.geo.data(), P.nrm.data(), p, std::min(BK_NORM_RUN, e - p), P.span_radius,
+                  P.stamps);
   });
   for (Level& Lv : P.levels) {
     const int m = (int)Lv.nrm.size();
@@ -1715,6 +1716,7 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(kn, 2, sizeof(cl_mem), bnrm.ptr());
   set_arg(kn, 3, sizeof(int), &ni);
   set_arg(kn, 4, sizeof(float), &P.span_radius);
+  set_arg(kn, 5, sizeof(int), &P.stamps);
   run_norm(rt, kn, np);
   // the coarse levels' particles
   struct LevelBufs { ClBuffer col, geo, pos, nrm, lay, rowstart, rowmax; };
