@@ -889,6 +889,45 @@ BK_FN void bk_stripe_lod(BK_CONST const float* L, BK_GLOBAL const float* col, BK
     }
 }
 
+/* All coarse levels' stripes as one list of tasks (one launch on OpenCL,
+ * one pool on the C++ path: a level's particles mostly fill a band of its
+ * rows, so its own few stripes alone would leave compute units idle).  The
+ * levels' particles and rows lie one after another in shared arrays;
+ * lvinfo holds BK_LV_SIZE ints per level: */
+#define BK_LV_V 0       /* the level v */
+#define BK_LV_NROWS 1   /* its particle rows (bk_stripe_lod's nrows) */
+#define BK_LV_ROFF 2    /* level frame row of particle row 0 */
+#define BK_LV_W 3       /* its frame (margin included) */
+#define BK_LV_H 4
+#define BK_LV_NSLOTS 5  /* its coarse layer parts */
+#define BK_LV_RMAX 6    /* the largest footprint */
+#define BK_LV_OBASE 7   /* its first layer image in the coarse buffer (floats) */
+#define BK_LV_FBASE 8   /* its first layer's row flags */
+#define BK_LV_PBASE 9   /* its first particle */
+#define BK_LV_RBASE 10  /* its rows' rowstart entries (nrows + 1; per level, from 0) */
+#define BK_LV_MBASE 11  /* its rows' rowmax entries (nrows) */
+#define BK_LV_TASK0 12  /* its first task; its stripes are tasks [TASK0, TASK0 + stripes) */
+#define BK_LV_SIZE 13
+
+/* Task `task` of the coarse levels (sh rows a stripe), D its scratch. */
+BK_FN void bk_stripe_lod_task(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLOBAL const float* geo,
+                              BK_GLOBAL const float* pos, BK_GLOBAL const float* nrm, BK_GLOBAL const int* lay,
+                              BK_GLOBAL const int* rowstart, BK_GLOBAL const int* rowmax,
+                              BK_GLOBAL const int* lvinfo, int nlevels, int task, int sh, BK_GLOBAL float* D,
+                              BK_GLOBAL float* lod, BK_GLOBAL int* flags) {
+  int k = 0;
+  while (k + 1 < nlevels && lvinfo[(k + 1) * BK_LV_SIZE + BK_LV_TASK0] <= task) ++k;
+  BK_GLOBAL const int* m = lvinfo + k * BK_LV_SIZE;
+  const int y0 = (task - m[BK_LV_TASK0]) * sh;
+  if (y0 >= m[BK_LV_H]) return;
+  const size_t pb = (size_t)m[BK_LV_PBASE];
+  /* 4^-v: per full-resolution pixel */
+  const float scale = 1.0f / (float)(1 << (2 * m[BK_LV_V]));
+  bk_stripe_lod(L, col + 4 * pb, geo + 4 * pb, pos + 2 * pb, nrm + pb, lay + pb, rowstart + m[BK_LV_RBASE],
+                rowmax + m[BK_LV_MBASE], m[BK_LV_NROWS], m[BK_LV_ROFF], m[BK_LV_W], m[BK_LV_H], m[BK_LV_NSLOTS],
+                m[BK_LV_RMAX], scale, y0, sh, D, lod + m[BK_LV_OBASE], flags + m[BK_LV_FBASE]);
+}
+
 /* Normalisation of coarse-level particles [first, first + count) (span
  * path: the staircase area, wherever the sprite sits). */
 BK_FN void bk_norm_list(BK_CONST const float* L, BK_GLOBAL const float* geo, BK_GLOBAL float* nrm, int first,

@@ -19,40 +19,49 @@ __kernel void bk_norm_lod(__constant const float* L, __global const float* geo, 
   bk_norm_list(L, geo, nrm, first, n - first < BK_NORM_RUN ? n - first : BK_NORM_RUN);
 }
 
-/* One work-item per stripe of a coarse level, stripes first_stripe + id;
- * scratch holds bk_stripe_scratch floats per work-item (no stamps); the
- * level's layer images start at out + obase. */
-__kernel void bk_stripes_lod(__constant const float* L, __global const float* col, __global const float* geo,
-                             __global const float* pos, __global const float* nrm, __global const int* lay,
-                             __global const int* rowstart, __global const int* rowmax, int nrows, int roff,
-                             int width, int height, int nslots, int rmax, float scale, int sh,
-                             int first_stripe, int nstripes, __global float* scratch, __global float* out,
-                             int obase, __global int* flags, int fbase) {
-  int id = get_global_id(0);
-  if (id >= nstripes) return;
-  int y0 = (first_stripe + id) * sh;
-  if (y0 >= height) return;
-  __global float* D = scratch + id * bk_stripe_scratch(nslots, sh, width, 0);
-  bk_stripe_lod(L, col, geo, pos, nrm, lay, rowstart, rowmax, nrows, roff, width, height, nslots, rmax, scale,
-                y0, sh, D, out + obase, flags + fbase);
+/* The stripes of a launch, [first, first + count), are handed out by a
+ * counter (*next, 0 at the launch): each work-item takes the next one when
+ * it has finished its last, so the compute units stay busy however unevenly
+ * the work lies along the frame (a CPU driver may give each thread a fixed
+ * run of work-items).  Which work-item draws a stripe changes nothing in the
+ * image: a stripe writes only its own rows and sets its scratch before
+ * reading it. */
+int bk_next_stripe(volatile __global int* next, int count) {
+  int i = atomic_inc(next);
+  return i < count ? i : -1;
 }
 
-/* One work-item per output stripe of `sh` rows, stripes first_stripe + id;
- * scratch holds bk_stripe_scratch floats per work-item. */
+/* Coarse-level tasks (bk_stripe_lod_task); scratch holds `per` floats per
+ * work-item. */
+__kernel void bk_stripes_lod(__constant const float* L, __global const float* col, __global const float* geo,
+                             __global const float* pos, __global const float* nrm, __global const int* lay,
+                             __global const int* rowstart, __global const int* rowmax,
+                             __global const int* lvinfo, int nlevels, int sh, int per, int first_task,
+                             int ntasks, __global float* scratch, __global float* lod, __global int* flags,
+                             volatile __global int* next) {
+  __global float* D = scratch + (size_t)get_global_id(0) * (size_t)per;
+  for (int i = bk_next_stripe(next, ntasks); i >= 0; i = bk_next_stripe(next, ntasks))
+    bk_stripe_lod_task(L, col, geo, pos, nrm, lay, rowstart, rowmax, lvinfo, nlevels, first_task + i, sh, D, lod,
+                       flags);
+}
+
+/* Output stripes of `sh` rows (handed out as above); scratch holds
+ * bk_stripe_scratch floats per work-item. */
 __kernel void bk_stripes(__constant const float* L, __global const float* col,
                          __global const float* geo, __global const float* nrm,
                          __global const int* lay, __global const int* rowmax,
                          int pw, int ph, int pad, int ngrids, int width, int height, int nslots,
                          int nlayers, int ncoarse, __global const int* lmeta, __global const float* lod,
                          __global const int* lodflags, int rmax, float span_radius, int stamps, int sh,
-                         int first_stripe, int nstripes, __global float* scratch, __global float* out) {
-  int id = get_global_id(0);
-  if (id >= nstripes) return;
-  int y0 = (first_stripe + id) * sh;
-  if (y0 >= height) return;
-  __global float* D = scratch + id * bk_stripe_scratch(nslots, sh, width, stamps);
-  bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nslots, nlayers, ncoarse, lmeta, lod, lodflags,
-            rmax, span_radius, stamps, y0, sh, D, out);
+                         int first_stripe, int nstripes, __global float* scratch, __global float* out,
+                         volatile __global int* next) {
+  __global float* D = scratch + get_global_id(0) * bk_stripe_scratch(nslots, sh, width, stamps);
+  for (int i = bk_next_stripe(next, nstripes); i >= 0; i = bk_next_stripe(next, nstripes)) {
+    int y0 = (first_stripe + i) * sh;
+    if (y0 < height)
+      bk_stripe(L, col, geo, nrm, lay, rowmax, pw, ph, pad, ngrids, width, height, nslots, nlayers, ncoarse, lmeta,
+                lod, lodflags, rmax, span_radius, stamps, y0, sh, D, out);
+  }
 }
 
 /* The memory floor of a frame (bench_render): every input pixel (colour and

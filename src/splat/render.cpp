@@ -72,16 +72,16 @@ template <class T>
 using GridVec = std::vector<T, NoInit<T>>;
 
 // A coarse level (bokeh_splat.h, "Coarse levels"): the merged particles of
-// the layers drawn at 1/2^v resolution, as a list in row order.
+// the layers drawn at 1/2^v resolution, as a list in row order, in the
+// shared coarse arrays of Particles (all levels one after another).
 struct Level {
-  int v = 0, lw = 0, lh = 0, roff = 0, rmax = 0, nslots = 0;
+  int v = 0, lw = 0, lh = 0, roff = 0, rmax = 0, nslots = 0, nrows = 0;
   std::vector<int> layers;  // the global layers, slot order
-  GridVec<float> col, geo, pos, nrm;
-  GridVec<int> lay;
-  std::vector<int> rowstart, rowmax;
-  size_t obase = 0;  // offset of its first layer image in the coarse buffer (floats)
-  size_t fbase = 0;  // offset of its first layer's row flags
-  int nrows() const { return (int)rowstart.size() - 1; }
+  size_t pbase = 0, np = 0;  // its particles: [pbase, pbase + np) of the coarse arrays
+  size_t rbase = 0;          // its nrows + 1 rowstart entries (from 0: indices into its own particles)
+  size_t mbase = 0;          // its nrows rowmax entries
+  size_t obase = 0;          // offset of its first layer image in the coarse buffer (floats)
+  size_t fbase = 0;          // offset of its first layer's row flags
 };
 
 struct Particles {
@@ -96,6 +96,11 @@ struct Particles {
   int nslots = 1;                // layers drawn at full resolution
   std::vector<int> lmeta;        // BK_LM_SIZE ints per layer
   std::vector<Level> levels;
+  // the coarse levels' particles (colour, geometry, position, normalisation,
+  // slot) and rows, level after level (Level's offsets)
+  GridVec<float> lcol, lgeo, lpos, lnrm;
+  GridVec<int> llay;
+  std::vector<int> lrowstart, lrowmax;
   int ncoarse = 0;               // coarse parts of layers (bokeh_splat.h, lmeta)
   size_t lod_floats = 0;
   size_t lod_rows = 0;           // row flags of the coarse layers
@@ -1340,6 +1345,8 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     P.lmeta[BK_LM_SIZE * l + BK_LM_FULL] = fslot[l];
   }
   P.levels.clear();
+  P.lcol.clear(); P.lgeo.clear(); P.lpos.clear(); P.lnrm.clear(); P.llay.clear();
+  P.lrowstart.clear(); P.lrowmax.clear();
   P.lod_floats = 0;
   P.lod_rows = 0;
   P.ncoarse = 0;
@@ -1480,25 +1487,27 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       }
       W.touched.clear();
     });
-    Lv.rowstart.assign(nby + 1, 0);
-    for (int r = 0; r < nby; ++r) Lv.rowstart[r + 1] = Lv.rowstart[r] + (int)rows[r].lay.size();
-    const size_t n = Lv.rowstart[nby];
-    Lv.col.reserve(4 * n);
-    Lv.geo.reserve(4 * n);
-    Lv.pos.reserve(2 * n);
-    Lv.lay.reserve(n);
-    Lv.rowmax.assign(nby, 0);
+    Lv.nrows = nby;
+    Lv.pbase = P.llay.size();
+    Lv.rbase = P.lrowstart.size();
+    Lv.mbase = P.lrowmax.size();
+    P.lrowstart.push_back(0);
+    for (int r = 0; r < nby; ++r) P.lrowstart.push_back(P.lrowstart.back() + (int)rows[r].lay.size());
+    const size_t n = (size_t)P.lrowstart.back();
+    Lv.np = n;
     for (int r = 0; r < nby; ++r) {
       Out& o = rows[r];
-      Lv.col.insert(Lv.col.end(), o.col.begin(), o.col.end());
-      Lv.geo.insert(Lv.geo.end(), o.geo.begin(), o.geo.end());
-      Lv.pos.insert(Lv.pos.end(), o.pos.begin(), o.pos.end());
-      Lv.lay.insert(Lv.lay.end(), o.lay.begin(), o.lay.end());
-      for (size_t i = 0; i < o.lay.size(); ++i) Lv.rowmax[r] = std::max(Lv.rowmax[r], bk_footprint(o.geo[4 * i]));
-      Lv.rmax = std::max(Lv.rmax, Lv.rowmax[r]);
+      P.lcol.insert(P.lcol.end(), o.col.begin(), o.col.end());
+      P.lgeo.insert(P.lgeo.end(), o.geo.begin(), o.geo.end());
+      P.lpos.insert(P.lpos.end(), o.pos.begin(), o.pos.end());
+      P.llay.insert(P.llay.end(), o.lay.begin(), o.lay.end());
+      int m = 0;
+      for (size_t i = 0; i < o.lay.size(); ++i) m = std::max(m, bk_footprint(o.geo[4 * i]));
+      P.lrowmax.push_back(m);
+      Lv.rmax = std::max(Lv.rmax, m);
       o = Out{};
     }
-    Lv.nrm.assign(n, 1.f);
+    P.lnrm.resize(P.lnrm.size() + n, 1.f);
     st.lod_particles += (long)n;
     P.levels.push_back(std::move(Lv));
   }
@@ -1552,6 +1561,35 @@ constexpr int kStripeCl = 32;
 // stripes of sh rows over a frame of `rows`
 int stripe_count(int rows, int sh) { return (rows + sh - 1) / sh; }
 
+// The coarse levels' table for bk_stripe_lod_task (BK_LV_SIZE ints a level)
+// at stripes of sh rows; *ntasks their stripes in all, *per the largest
+// scratch one of them takes (floats).
+std::vector<int> lod_tasks(const Particles& P, int sh, int* ntasks, size_t* per) {
+  std::vector<int> t(P.levels.size() * BK_LV_SIZE);
+  *ntasks = 0;
+  *per = 0;
+  for (size_t i = 0; i < P.levels.size(); ++i) {
+    const Level& Lv = P.levels[i];
+    int* m = &t[i * BK_LV_SIZE];
+    m[BK_LV_V] = Lv.v;
+    m[BK_LV_NROWS] = Lv.nrows;
+    m[BK_LV_ROFF] = Lv.roff;
+    m[BK_LV_W] = Lv.lw;
+    m[BK_LV_H] = Lv.lh;
+    m[BK_LV_NSLOTS] = Lv.nslots;
+    m[BK_LV_RMAX] = Lv.rmax;
+    m[BK_LV_OBASE] = (int)Lv.obase;
+    m[BK_LV_FBASE] = (int)Lv.fbase;
+    m[BK_LV_PBASE] = (int)Lv.pbase;
+    m[BK_LV_RBASE] = (int)Lv.rbase;
+    m[BK_LV_MBASE] = (int)Lv.mbase;
+    m[BK_LV_TASK0] = *ntasks;
+    *ntasks += stripe_count(Lv.lh, sh);
+    *per = std::max(*per, bk_stripe_scratch(Lv.nslots, sh, Lv.lw, 0));
+  }
+  return t;
+}
+
 // The C++ path's two stripe functions, each with everything it calls inlined
 // (flatten), built twice: for any x86-64 and, on x86-64, for AVX2, chosen per
 // frame (RenderOptions::cpu_avx2 and cpu_avx2_available(); the path's name
@@ -1572,30 +1610,30 @@ inline void stripe_call(const Particles& P, const float* lod, const int* lodflag
             P.ngrids, P.w, P.h, P.nslots, P.nlayers, P.ncoarse, P.lmeta.data(), lod, lodflags, P.rmax, P.span_radius,
             P.stamps, y0, kStripe, D, out);
 }
-inline void stripe_lod_call(const Particles& P, const Level& Lv, int y0, float* D, float* lod, int* flags) {
-  bk_stripe_lod(P.L.data(), Lv.col.data(), Lv.geo.data(), Lv.pos.data(), Lv.nrm.data(), Lv.lay.data(),
-                Lv.rowstart.data(), Lv.rowmax.data(), Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax,
-                1.f / (float)(1 << (2 * Lv.v)), y0, kStripe, D, lod + Lv.obase, flags + Lv.fbase);
+inline void stripe_lod_call(const Particles& P, const int* lvinfo, int task, float* D, float* lod, int* flags) {
+  bk_stripe_lod_task(P.L.data(), P.lcol.data(), P.lgeo.data(), P.lpos.data(), P.lnrm.data(), P.llay.data(),
+                     P.lrowstart.data(), P.lrowmax.data(), lvinfo, (int)P.levels.size(), task, kStripe, D, lod,
+                     flags);
 }
 using StripeFn = void (*)(const Particles&, const float*, const int*, int, float*, float*);
-using StripeLodFn = void (*)(const Particles&, const Level&, int, float*, float*, int*);
+using StripeLodFn = void (*)(const Particles&, const int*, int, float*, float*, int*);
 
 __attribute__((flatten, noinline)) void stripe_base(const Particles& P, const float* lod, const int* lodflags,
                                                     int y0, float* D, float* out) {
   stripe_call(P, lod, lodflags, y0, D, out);
 }
-__attribute__((flatten, noinline)) void stripe_lod_base(const Particles& P, const Level& Lv, int y0, float* D,
+__attribute__((flatten, noinline)) void stripe_lod_base(const Particles& P, const int* lvinfo, int task, float* D,
                                                         float* lod, int* flags) {
-  stripe_lod_call(P, Lv, y0, D, lod, flags);
+  stripe_lod_call(P, lvinfo, task, D, lod, flags);
 }
 BK_AVX2_TARGET __attribute__((flatten, noinline)) void stripe_avx2(const Particles& P, const float* lod,
                                                                    const int* lodflags, int y0, float* D,
                                                                    float* out) {
   stripe_call(P, lod, lodflags, y0, D, out);
 }
-BK_AVX2_TARGET __attribute__((flatten, noinline)) void stripe_lod_avx2(const Particles& P, const Level& Lv, int y0,
-                                                                       float* D, float* lod, int* flags) {
-  stripe_lod_call(P, Lv, y0, D, lod, flags);
+BK_AVX2_TARGET __attribute__((flatten, noinline)) void stripe_lod_avx2(const Particles& P, const int* lvinfo,
+                                                                       int task, float* D, float* lod, int* flags) {
+  stripe_lod_call(P, lvinfo, task, D, lod, flags);
 }
 
 void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, RenderStats& st) {
@@ -1609,11 +1647,11 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
       bk_norm_run(P.L.data(), P.geo.data(), P.nrm.data(), p, std::min(BK_NORM_RUN, e - p), P.span_radius,
                   P.stamps);
   });
-  for (Level& Lv : P.levels) {
-    const int m = (int)Lv.nrm.size();
+  {
+    const int m = (int)P.lnrm.size();
     parallel_for((m + 1023) / 1024, threads, [&](int chunk, int) {
       int first = chunk * 1024;
-      bk_norm_list(P.L.data(), Lv.geo.data(), Lv.nrm.data(), first, std::min(1024, m - first));
+      bk_norm_list(P.L.data(), P.lgeo.data(), P.lnrm.data(), first, std::min(1024, m - first));
     });
   }
   double t1 = now_ms();
@@ -1623,25 +1661,19 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   // neither is cleared first)
   GridVec<float> lod = uninit_huge<float>(std::max<size_t>(P.lod_floats, 1));
   std::vector<int> lodflags(std::max<size_t>(P.lod_rows, 1), 0);
-  int total = 0;
-  for (const Level& Lv : P.levels) total += stripe_count(Lv.lh, kStripe);
+  // the coarse levels' stripes, all levels in one pool (a level of a few
+  // stripes would leave a thread idle at its end)
+  int ntasks = 0;
+  size_t lod_scratch = 0;
+  const std::vector<int> lvinfo = lod_tasks(P, kStripe, &ntasks, &lod_scratch);
   const int nstripes = stripe_count(P.h, kStripe);
-  total += nstripes;
-  Progress prog("render (cpu)", total);
+  Progress prog("render (cpu)", ntasks + nstripes);
   std::atomic<int> done{0};
   std::vector<GridVec<float>> bufs(threads);
-  // the coarse levels' stripes, all levels in one pool (a level of a few
-  // stripes would leave a thread idle at its end): level, stripe
-  std::vector<std::pair<int, int>> lod_tasks;
-  for (int i = 0; i < (int)P.levels.size(); ++i)
-    for (int si = 0; si < stripe_count(P.levels[i].lh, kStripe); ++si) lod_tasks.emplace_back(i, si);
-  parallel_for((int)lod_tasks.size(), threads, [&](int task, int worker) {
-    const Level& Lv = P.levels[lod_tasks[task].first];
-    const int si = lod_tasks[task].second;
-    const size_t scratch = bk_stripe_scratch(Lv.nslots, kStripe, Lv.lw, 0);
+  parallel_for(ntasks, threads, [&](int task, int worker) {
     auto& D = bufs[worker];
-    if (D.size() < scratch) D = uninit_huge<float>(scratch);
-    stripe_lod(P, Lv, si * kStripe, D.data(), lod.data(), lodflags.data());
+    if (D.size() < lod_scratch) D = uninit_huge<float>(lod_scratch);
+    stripe_lod(P, lvinfo.data(), task, D.data(), lod.data(), lodflags.data());
     prog.update(++done);
   });
   double t2 = now_ms();
@@ -1661,22 +1693,34 @@ void set_arg(cl_kernel k, int i, size_t sz, const void* v) {
   cl_check(clSetKernelArg(k, i, sz, v), ("clSetKernelArg " + std::to_string(i)).c_str());
 }
 
-// Runs `kernel` over `nstripes` stripes in batches that balance the compute
-// units within 512 MB of scratch (`per` bytes a stripe); arguments
-// first_arg, first_arg + 1 are the batch's first stripe and count.
+// Runs `kernel` over `nstripes` stripes in launches of at most
+// max(16, 4 x compute units) stripes (progress between them), each handed
+// out by the kernel's counter (argument next_arg, zeroed per launch) to
+// `items` work-items: as many as the device has compute units on a CPU
+// device (one per driver thread: the counter keeps them busy), 4 per unit
+// elsewhere; `per` bytes of scratch each, within 512 MB.  Arguments
+// first_arg, first_arg + 1 are the launch's first stripe and count.
 void run_stripes(ClRuntime& rt, cl_kernel k, int nstripes, size_t per, int first_arg, ClBuffer& scratch_buf,
-                 int scratch_arg, Progress& prog, int& done) {
+                 int scratch_arg, int next_arg, Progress& prog, int& done) {
+  if (nstripes <= 0) return;
   cl_uint cus = 1;
   clGetDeviceInfo(rt.device(), CL_DEVICE_MAX_COMPUTE_UNITS, sizeof cus, &cus, nullptr);
-  int batch = std::min(nstripes, std::max(16, 4 * (int)cus));
-  batch = std::max(1, std::min<int>(batch, (int)((512u << 20) / std::max<size_t>(per, 1))));
-  scratch_buf = ClBuffer(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(per, 4) * batch));
+  cl_device_type type = 0;
+  clGetDeviceInfo(rt.device(), CL_DEVICE_TYPE, sizeof type, &type, nullptr);
+  const int launch = std::min(nstripes, std::max(16, 4 * (int)cus));
+  int items = std::min(launch, (type & CL_DEVICE_TYPE_CPU) ? std::max(1, (int)cus) : 4 * (int)cus);
+  items = std::max(1, std::min<int>(items, (int)((512u << 20) / std::max<size_t>(per, 1))));
+  scratch_buf = ClBuffer(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(per, 4) * items));
+  ClBuffer next(rt.buffer(CL_MEM_READ_WRITE, sizeof(cl_int)));
   set_arg(k, scratch_arg, sizeof(cl_mem), scratch_buf.ptr());
-  for (int first = 0; first < nstripes; first += batch) {
-    int cnt = std::min(batch, nstripes - first);
+  set_arg(k, next_arg, sizeof(cl_mem), next.ptr());
+  const cl_int zero = 0;
+  for (int first = 0; first < nstripes; first += launch) {
+    int cnt = std::min(launch, nstripes - first);
     set_arg(k, first_arg, sizeof(int), &first);
     set_arg(k, first_arg + 1, sizeof(int), &cnt);
-    size_t g = (size_t)cnt, l = 1;
+    BK_CL(clEnqueueWriteBuffer(rt.queue(), next.get(), CL_FALSE, 0, sizeof zero, &zero, 0, nullptr, nullptr));
+    size_t g = (size_t)std::min(items, cnt), l = 1;
     BK_CL(clEnqueueNDRangeKernel(rt.queue(), k, 1, nullptr, &g, &l, 0, nullptr, nullptr));
     BK_CL(clFinish(rt.queue()));
     done += cnt;
@@ -1718,52 +1762,43 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(kn, 4, sizeof(float), &P.span_radius);
   set_arg(kn, 5, sizeof(int), &P.stamps);
   run_norm(rt, kn, np);
-  // the coarse levels' particles
-  struct LevelBufs { ClBuffer col, geo, pos, nrm, lay, rowstart, rowmax; };
-  std::vector<LevelBufs> lb;
-  cl_kernel knl = rt.kernel("bk_norm_lod");
-  for (Level& Lv : P.levels) {
-    lb.push_back({ro(Lv.col), ro(Lv.geo), ro(Lv.pos), over(CL_MEM_READ_WRITE, Lv.nrm), ro(Lv.lay), ro(Lv.rowstart),
-                  ro(Lv.rowmax)});
-    LevelBufs& b = lb.back();
-    int m = (int)Lv.nrm.size();
+  // the coarse levels' particles, all levels in one set of buffers
+  ClBuffer lcol(ro(P.lcol)), lgeo(ro(P.lgeo)), lpos(ro(P.lpos)), lnrm(over(CL_MEM_READ_WRITE, P.lnrm)),
+      llay(ro(P.llay)), lrowstart(ro(P.lrowstart)), lrowmax(ro(P.lrowmax));
+  if (!P.lnrm.empty()) {
+    cl_kernel knl = rt.kernel("bk_norm_lod");
+    int m = (int)P.lnrm.size();
     set_arg(knl, 0, sizeof(cl_mem), bL.ptr());
-    set_arg(knl, 1, sizeof(cl_mem), b.geo.ptr());
-    set_arg(knl, 2, sizeof(cl_mem), b.nrm.ptr());
+    set_arg(knl, 1, sizeof(cl_mem), lgeo.ptr());
+    set_arg(knl, 2, sizeof(cl_mem), lnrm.ptr());
     set_arg(knl, 3, sizeof(int), &m);
     run_norm(rt, knl, (size_t)m);
-    BK_CL(clFinish(rt.queue()));  // the kernel's arguments change for the next level
   }
   BK_CL(clFinish(rt.queue()));
   double t1 = now_ms();
   st.ms_norm = t1 - t0;
   int sh = kStripeCl;
-  int total = 0;
-  for (const Level& Lv : P.levels) total += stripe_count(Lv.lh, sh);
+  int ntasks = 0;
+  size_t lod_per = 0;
+  std::vector<int> lvinfo = lod_tasks(P, sh, &ntasks, &lod_per);
   const int nstripes = stripe_count(P.h, sh);
-  total += nstripes;
-  Progress prog("render (opencl)", total);
+  Progress prog("render (opencl)", ntasks + nstripes);
   int done = 0;
-  cl_kernel kl = rt.kernel("bk_stripes_lod");
-  for (size_t i = 0; i < P.levels.size(); ++i) {
-    const Level& Lv = P.levels[i];
-    LevelBufs& b = lb[i];
-    cl_mem bufs[8] = {bL.get(), b.col.get(), b.geo.get(), b.pos.get(), b.nrm.get(), b.lay.get(), b.rowstart.get(),
-                      b.rowmax.get()};
-    for (int a = 0; a < 8; ++a) set_arg(kl, a, sizeof(cl_mem), &bufs[a]);
-    int iv[6] = {Lv.nrows(), Lv.roff, Lv.lw, Lv.lh, Lv.nslots, Lv.rmax};
-    for (int a = 0; a < 6; ++a) set_arg(kl, 8 + a, sizeof(int), &iv[a]);
-    float scale = 1.f / (float)(1 << (2 * Lv.v));
-    set_arg(kl, 14, sizeof(float), &scale);
-    set_arg(kl, 15, sizeof(int), &sh);
-    set_arg(kl, 19, sizeof(cl_mem), blod.ptr());
-    int obase = (int)Lv.obase, fbase = (int)Lv.fbase;
-    set_arg(kl, 20, sizeof(int), &obase);
-    set_arg(kl, 21, sizeof(cl_mem), blodflags.ptr());
-    set_arg(kl, 22, sizeof(int), &fbase);
+  if (ntasks > 0) {
+    // every level's stripes in one launch (bk_stripe_lod_task)
+    ClBuffer blvinfo(ro(lvinfo));
+    cl_kernel kl = rt.kernel("bk_stripes_lod");
+    cl_mem bufs[9] = {bL.get(), lcol.get(), lgeo.get(), lpos.get(), lnrm.get(), llay.get(), lrowstart.get(),
+                      lrowmax.get(), blvinfo.get()};
+    for (int a = 0; a < 9; ++a) set_arg(kl, a, sizeof(cl_mem), &bufs[a]);
+    int nlevels = (int)P.levels.size(), per = (int)lod_per;
+    set_arg(kl, 9, sizeof(int), &nlevels);
+    set_arg(kl, 10, sizeof(int), &sh);
+    set_arg(kl, 11, sizeof(int), &per);
+    set_arg(kl, 15, sizeof(cl_mem), blod.ptr());
+    set_arg(kl, 16, sizeof(cl_mem), blodflags.ptr());
     ClBuffer scr;
-    run_stripes(rt, kl, stripe_count(Lv.lh, sh), bk_stripe_scratch(Lv.nslots, sh, Lv.lw, 0) * 4, 16,
-                scr, 18, prog, done);
+    run_stripes(rt, kl, ntasks, lod_per * 4, 12, scr, 14, 17, prog, done);
   }
   double t2 = now_ms();
   st.ms_lod = t2 - t1;
@@ -1785,7 +1820,7 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(ks, 21, sizeof(int), &sh);
   set_arg(ks, 25, sizeof(cl_mem), bout.ptr());
   ClBuffer scr;
-  run_stripes(rt, ks, nstripes, bk_stripe_scratch(P.nslots, sh, P.w, P.stamps) * 4, 22, scr, 24, prog, done);
+  run_stripes(rt, ks, nstripes, bk_stripe_scratch(P.nslots, sh, P.w, P.stamps) * 4, 22, scr, 24, 26, prog, done);
   prog.finish();
   BK_CL(clEnqueueReadBuffer(rt.queue(), bout.get(), CL_TRUE, 0, n * 16, out.data(), 0, nullptr, nullptr));
   st.ms_gather = now_ms() - t1;
