@@ -1554,10 +1554,13 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
 // stripes: on the C++ path 64 rows took 0.97x the frame's instructions of 32
 // (1080p full-lens frame at R = 64; 0.99x for 128, with fewer tasks to
 // balance) and 0.82x the stripes' median time at R = 8 in four interleaved
-// pairs.  PoCL keeps 32: with 64 its R = 8 stripes took 1.4x as long
-// (17 work-items in batches of 16 leave a core idle).
+// pairs.  OpenCL took 32 while each launch gave every work-item one
+// stripe (17 in batches of 16 left a core idle: 1.4x as long at R = 8);
+// with the stripes handed out by a counter (run_stripes) 64 rows took
+// 0.88-0.91x the PoCL stripes' median time of 32 at R = 8 and 64 in four
+// interleaved pairs.
 constexpr int kStripe = 64;
-constexpr int kStripeCl = 32;
+constexpr int kStripeCl = 64;
 // stripes of sh rows over a frame of `rows`
 int stripe_count(int rows, int sh) { return (rows + sh - 1) / sh; }
 
@@ -1694,7 +1697,8 @@ void set_arg(cl_kernel k, int i, size_t sz, const void* v) {
 }
 
 // Runs `kernel` over `nstripes` stripes in launches of at most
-// max(16, 4 x compute units) stripes (progress between them), each handed
+// max(16, 4 x compute units) stripes, as even as they divide (progress
+// between them), each handed
 // out by the kernel's counter (argument next_arg, zeroed per launch) to
 // `items` work-items: as many as the device has compute units on a CPU
 // device (one per driver thread: the counter keeps them busy), 4 per unit
@@ -1707,7 +1711,9 @@ void run_stripes(ClRuntime& rt, cl_kernel k, int nstripes, size_t per, int first
   clGetDeviceInfo(rt.device(), CL_DEVICE_MAX_COMPUTE_UNITS, sizeof cus, &cus, nullptr);
   cl_device_type type = 0;
   clGetDeviceInfo(rt.device(), CL_DEVICE_TYPE, sizeof type, &type, nullptr);
-  const int launch = std::min(nstripes, std::max(16, 4 * (int)cus));
+  // (the launches of equal size: a short last one would leave units idle)
+  const int cap = std::max(16, 4 * (int)cus), nlaunch = (nstripes + cap - 1) / cap;
+  const int launch = (nstripes + nlaunch - 1) / nlaunch;
   int items = std::min(launch, (type & CL_DEVICE_TYPE_CPU) ? std::max(1, (int)cus) : 4 * (int)cus);
   items = std::max(1, std::min<int>(items, (int)((512u << 20) / std::max<size_t>(per, 1))));
   scratch_buf = ClBuffer(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(per, 4) * items));
