@@ -9,7 +9,8 @@
  * The sum over particles is evaluated per output stripe (bk_stripe below): a
  * stripe is owned by one work-item, visits the particles that can reach it in
  * a fixed order and adds their sprites into difference rows, so the result is
- * deterministic and the same on both paths; no atomics are needed.
+ * deterministic and the same on both paths; no float atomics are needed
+ * (on OpenCL an int counter only hands the stripes out, splat.cl).
  *
  * Per layer l the pixel accumulates C_l (premultiplied rgb) and A_l (alpha
  * coverage).  Layers composite front to back (docs/renderer.md):
@@ -68,7 +69,8 @@ BK_FN void bk_composite_step(BK_GLOBAL const float* a, BK_GLOBAL float* T, BK_GL
 
 /* ---------------------------------------------------------------------------
  * Stripe renderer.  An output stripe of `sh` rows is owned by one work-item
- * (one CPU task), so no atomics are needed and the result is deterministic.
+ * (one CPU task) at a time, so no float atomics are needed and the result is
+ * deterministic.
  * Every particle whose footprint meets the stripe adds its sprite, row by
  * row, into a per-layer difference buffer D (row length width + 1, 4
  * channels); a prefix sum along each row then gives the layer's colour and
