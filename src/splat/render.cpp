@@ -77,7 +77,7 @@ using GridVec = std::vector<T, NoInit<T>>;
 struct Level {
   int v = 0, lw = 0, lh = 0, roff = 0, rmax = 0, nslots = 0, nrows = 0;
   std::vector<int> layers;  // the global layers, slot order
-  size_t pbase = 0, np = 0;  // its particles: [pbase, pbase + np) of the coarse arrays
+  size_t pbase = 0;          // its first particle in the coarse arrays
   size_t rbase = 0;          // its nrows + 1 rowstart entries (from 0: indices into its own particles)
   size_t mbase = 0;          // its nrows rowmax entries
   size_t obase = 0;          // offset of its first layer image in the coarse buffer (floats)
@@ -1493,8 +1493,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     Lv.mbase = P.lrowmax.size();
     P.lrowstart.push_back(0);
     for (int r = 0; r < nby; ++r) P.lrowstart.push_back(P.lrowstart.back() + (int)rows[r].lay.size());
-    const size_t n = (size_t)P.lrowstart.back();
-    Lv.np = n;
+    const size_t n = (size_t)P.lrowstart.back();  // its particles
     for (int r = 0; r < nby; ++r) {
       Out& o = rows[r];
       P.lcol.insert(P.lcol.end(), o.col.begin(), o.col.end());
