@@ -613,6 +613,10 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
   }
 }
 
+/* A stamp's cache key: its radius node n, drawn a hair inside its bin
+ * (alt), sign neg and squeeze node qkey (below 2^20). */
+BK_FN int bk_stamp_key(int n, int alt, int neg, int qkey) { return ((n * 2 + alt) * 2 + neg) * 1048576 + qkey; }
+
 /* One sprite from stamps (bk_stripe: sprite rows [dy0, dy1], D at row dy0,
  * colour cc not yet normalised).  tag[] holds each cache slot's key (-1:
  * empty); sts the slots; pc the last pair (BK_STAMP_PAIR; its first two -1
@@ -643,7 +647,7 @@ BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, 
   /* the lower node's key fixes the pair: the last pair's again, its slots
    * still hold it (only a sprite's own misses redraw a slot, and the last
    * sprite's pair is this one) */
-  const int key0 = (n * 4 + neg) * 1048576 + qkey;
+  const int key0 = bk_stamp_key(n, 0, neg, qkey);
   BK_GLOBAL const float* st[2];
   int hn;
   if (pc[0] >= 0 && pc[BK_STAMP_PAIR_KEY] == key0) {
@@ -662,7 +666,7 @@ BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, 
       float an = bk_stamp_node(n + m);
       int alt = m == 1 && bk_stamp_class(an) != bin;
       if (alt) an -= BK_STAMP_NUDGE;
-      int key = (((n + m) * 2 + alt) * 2 + neg) * 1048576 + qkey;
+      int key = bk_stamp_key(n + m, alt, neg, qkey);
       /* direct-mapped; the two nodes never share a slot (73 and 73 +- 511 are
        * not multiples of the slot count) */
       int slot = (int)((unsigned)((n + m) * 73 + alt * 511 + neg * 257 + iqx * 31 + iqy * 17) &

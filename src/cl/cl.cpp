@@ -104,6 +104,12 @@ std::unique_ptr<ClRuntime> ClRuntime::create(const std::string& hint, std::strin
   rt->dev_ = pick->d;
   rt->name_ = pick->name;
   clGetDeviceInfo(rt->dev_, CL_DEVICE_MAX_WORK_GROUP_SIZE, sizeof(size_t), &rt->max_wg_, nullptr);
+  cl_uint cus = 1;
+  if (clGetDeviceInfo(rt->dev_, CL_DEVICE_MAX_COMPUTE_UNITS, sizeof cus, &cus, nullptr) == CL_SUCCESS && cus > 0)
+    rt->cus_ = (int)cus;
+  cl_device_type type = 0;
+  clGetDeviceInfo(rt->dev_, CL_DEVICE_TYPE, sizeof type, &type, nullptr);
+  rt->cpu_ = (type & CL_DEVICE_TYPE_CPU) != 0;
   cl_bool unified = CL_FALSE;
   cl_uint align_bits = 0;
   if (clGetDeviceInfo(rt->dev_, CL_DEVICE_HOST_UNIFIED_MEMORY, sizeof unified, &unified, nullptr) == CL_SUCCESS &&

@@ -31,6 +31,8 @@ class ClRuntime {
   cl_program program() const { return prog_; }
   const std::string& device_name() const { return name_; }
   size_t max_work_group() const { return max_wg_; }
+  int compute_units() const { return cus_; }  // CL_DEVICE_MAX_COMPUTE_UNITS (>= 1)
+  bool is_cpu() const { return cpu_; }        // CL_DEVICE_TYPE_CPU
 
   cl_mem buffer(cl_mem_flags flags, size_t bytes, const void* host = nullptr);
   // A buffer over `bytes` of host memory that the host leaves untouched while
@@ -52,6 +54,8 @@ class ClRuntime {
   cl_program prog_ = nullptr;
   std::string name_;
   size_t max_wg_ = 1;
+  int cus_ = 1;
+  bool cpu_ = false;
   bool unified_ = false;  // CL_DEVICE_HOST_UNIFIED_MEMORY
   size_t align_ = 0;      // CL_DEVICE_MEM_BASE_ADDR_ALIGN, in bytes
   std::vector<std::pair<std::string, cl_kernel>> kernels_;

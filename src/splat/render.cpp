@@ -1706,14 +1706,11 @@ void set_arg(cl_kernel k, int i, size_t sz, const void* v) {
 void run_stripes(ClRuntime& rt, cl_kernel k, int nstripes, size_t per, int first_arg, ClBuffer& scratch_buf,
                  int scratch_arg, int next_arg, Progress& prog, int& done) {
   if (nstripes <= 0) return;
-  cl_uint cus = 1;
-  clGetDeviceInfo(rt.device(), CL_DEVICE_MAX_COMPUTE_UNITS, sizeof cus, &cus, nullptr);
-  cl_device_type type = 0;
-  clGetDeviceInfo(rt.device(), CL_DEVICE_TYPE, sizeof type, &type, nullptr);
+  const int cus = rt.compute_units();
   // (the launches of equal size: a short last one would leave units idle)
-  const int cap = std::max(16, 4 * (int)cus), nlaunch = (nstripes + cap - 1) / cap;
+  const int cap = std::max(16, 4 * cus), nlaunch = (nstripes + cap - 1) / cap;
   const int launch = (nstripes + nlaunch - 1) / nlaunch;
-  int items = std::min(launch, (type & CL_DEVICE_TYPE_CPU) ? std::max(1, (int)cus) : 4 * (int)cus);
+  int items = std::min(launch, rt.is_cpu() ? cus : 4 * cus);
   items = std::max(1, std::min<int>(items, (int)((512u << 20) / std::max<size_t>(per, 1))));
   scratch_buf = ClBuffer(rt.buffer(CL_MEM_READ_WRITE, std::max<size_t>(per, 4) * items));
   ClBuffer next(rt.buffer(CL_MEM_READ_WRITE, sizeof(cl_int)));
