@@ -91,6 +91,9 @@ struct Particles {
   GridVec<float> col, geo, nrm;
   GridVec<int> lay;  // global layer; after build_levels, the full-resolution slot
   std::vector<int> rowmax;
+  // per particle row (as rowmax), the work its sprites make: the sum of
+  // their footprints + 1 (stripe_order)
+  std::vector<long> rowcost;
   float span_radius = 3.f;
   int stamps = 0;                // full-resolution sprites below BK_STAMP_RMAX from stamps
   int nslots = 1;                // layers drawn at full resolution
@@ -1515,8 +1518,9 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
   // they keep (P.rowmax, row = grid * ph + gy), and overall (P.rmax)
   std::vector<long> kept(threads, 0);
   P.rowmax.assign((size_t)nrows_all, 0);
+  P.rowcost.assign((size_t)nrows_all, 0);
   parallel_for(nrows_all, threads, [&](int row, int worker) {
-    long k = 0;
+    long k = 0, cost = 0;
     int m = 0;
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p) {
       int l = P.lay[p];
@@ -1527,11 +1531,16 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       } else {
         P.lay[p] = fslot[l] >= 0 ? fslot[l] : 0;  // (nrm 0 where a layer has no slot)
         k += coarse_p;
-        if (P.nrm[p] != 0.f) m = std::max(m, bk_footprint(P.geo[4 * p]));
+        if (P.nrm[p] != 0.f) {
+          const int f = bk_footprint(P.geo[4 * p]);
+          m = std::max(m, f);
+          cost += f + 1;
+        }
       }
     }
     kept[worker] += k;
     P.rowmax[row] = m;
+    P.rowcost[row] = cost;
   });
   for (long k : kept) st.lod_highlights += k;
   if (P.nslots == 0) {
@@ -1542,6 +1551,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     GridVec<float>().swap(P.nrm);
     GridVec<int>().swap(P.lay);
     P.rowmax.clear();
+    P.rowcost.clear();
   }
   P.rmax = 0;
   for (int m : P.rowmax) P.rmax = std::max(P.rmax, m);
@@ -1590,6 +1600,45 @@ std::vector<int> lod_tasks(const Particles& P, int sh, int* ntasks, size_t* per)
     *per = std::max(*per, bk_stripe_scratch(Lv.nslots, sh, Lv.lw, 0));
   }
   return t;
+}
+
+// The order in which to hand out tasks of the given estimated costs: the
+// dearest first, ties in index order.  Tasks are independent (each writes
+// only its own rows), so the order changes no pixel; it keeps the units busy
+// to the end: the stripes' work lies unevenly along the frame (on the
+// full-lens ramp at R = 64 the four stripes about the focus plane, with most
+// of the stamped sprites, took 60-150 ms each on one core, the others 4-20),
+// and one of them taken last left the other core idle for up to 85 ms.
+std::vector<int> heavy_first(const std::vector<long>& cost) {
+  std::vector<int> order(cost.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = (int)i;
+  std::stable_sort(order.begin(), order.end(), [&](int a, int b) { return cost[a] > cost[b]; });
+  return order;
+}
+
+// The estimated cost of each full-resolution stripe of sh rows: the work of
+// the particle rows in it (P.rowcost, all grids).
+std::vector<int> stripe_order(const Particles& P, int sh) {
+  std::vector<long> cost(stripe_count(P.h, sh), 0);
+  for (int g = 0; g < P.ngrids && !P.rowcost.empty(); ++g)
+    for (int gy = P.pad; gy < P.pad + P.h; ++gy) cost[(gy - P.pad) / sh] += P.rowcost[(size_t)g * P.ph + gy];
+  return heavy_first(cost);
+}
+
+// The same for the coarse levels' tasks (lod_tasks): the particles in each
+// task's level rows.
+std::vector<int> lod_order(const Particles& P, int sh, int ntasks) {
+  std::vector<long> cost(ntasks, 0);
+  int task = 0;
+  for (const Level& Lv : P.levels) {
+    const int* rs = &P.lrowstart[Lv.rbase];
+    for (int y0 = 0; y0 < Lv.lh; y0 += sh, ++task) {
+      // level image rows [y0, y0 + sh) hold the particle rows r + roff
+      const int r0 = std::max(0, y0 - Lv.roff), r1 = std::min(Lv.nrows, y0 + sh - Lv.roff);
+      if (r1 > r0) cost[task] = rs[r1] - rs[r0];
+    }
+  }
+  return heavy_first(cost);
 }
 
 // The C++ path's two stripe functions, each with everything it calls inlined
@@ -1672,7 +1721,9 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   Progress prog("render (cpu)", ntasks + nstripes);
   std::atomic<int> done{0};
   std::vector<GridVec<float>> bufs(threads);
-  parallel_for(ntasks, threads, [&](int task, int worker) {
+  const std::vector<int> lorder = lod_order(P, kStripe, ntasks);
+  parallel_for(ntasks, threads, [&](int i, int worker) {
+    const int task = lorder[i];
     auto& D = bufs[worker];
     if (D.size() < lod_scratch) D = uninit_huge<float>(lod_scratch);
     stripe_lod(P, lvinfo.data(), task, D.data(), lod.data(), lodflags.data());
@@ -1681,7 +1732,9 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   double t2 = now_ms();
   st.ms_lod = t2 - t1;
   const size_t scratch = bk_stripe_scratch(P.nslots, kStripe, P.w, P.stamps);
-  parallel_for(nstripes, threads, [&](int si, int worker) {
+  const std::vector<int> sorder = stripe_order(P, kStripe);
+  parallel_for(nstripes, threads, [&](int i, int worker) {
+    const int si = sorder[i];
     auto& D = bufs[worker];
     if (D.size() < scratch) D = uninit_huge<float>(scratch);
     stripe(P, lod.data(), lodflags.data(), si * kStripe, D.data(), out.data());
@@ -1799,6 +1852,9 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
     set_arg(kl, 11, sizeof(int), &per);
     set_arg(kl, 15, sizeof(cl_mem), blod.ptr());
     set_arg(kl, 16, sizeof(cl_mem), blodflags.ptr());
+    const std::vector<int> lorder = lod_order(P, sh, ntasks);
+    ClBuffer blorder(ro(lorder));
+    set_arg(kl, 18, sizeof(cl_mem), blorder.ptr());
     ClBuffer scr;
     run_stripes(rt, kl, ntasks, lod_per * 4, 12, scr, 14, 17, prog, done);
   }
@@ -1821,6 +1877,9 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   set_arg(ks, 20, sizeof(int), &P.stamps);
   set_arg(ks, 21, sizeof(int), &sh);
   set_arg(ks, 25, sizeof(cl_mem), bout.ptr());
+  const std::vector<int> sorder = stripe_order(P, sh);
+  ClBuffer bsorder(ro(sorder));
+  set_arg(ks, 27, sizeof(cl_mem), bsorder.ptr());
   ClBuffer scr;
   run_stripes(rt, ks, nstripes, bk_stripe_scratch(P.nslots, sh, P.w, P.stamps) * 4, 22, scr, 24, 26, prog, done);
   prog.finish();
