@@ -3,7 +3,9 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <cstring>
 #include <limits>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
@@ -22,6 +24,36 @@ std::string fmt(double v) {
                       const std::string& rule) {
   throw Error(where + "." + field + " = " + fmt(v) + ": " + rule);
 }
+
+// A few values computed from float keys, kept for the process: a lens's
+// block and its profiles' moments are the same every frame of a sequence,
+// and they took 10-13 ms of each 1080p frame before its parallel work began
+// (two integrals of 10^5 and 65536 points per profile and block).  Keys
+// compare bit for bit; the oldest entry makes way.
+template <class V>
+class Memo {
+ public:
+  template <class F>
+  V get(const std::vector<float>& key, F&& compute) {
+    {
+      std::lock_guard<std::mutex> lock(m_);
+      for (const auto& e : entries_)
+        if (e.first.size() == key.size() && std::memcmp(e.first.data(), key.data(), key.size() * sizeof(float)) == 0)
+          return e.second;
+    }
+    V v = compute();
+    std::lock_guard<std::mutex> lock(m_);
+    if (entries_.size() < kEntries) entries_.emplace_back(key, v);
+    else entries_[next_++ % kEntries] = {key, v};
+    return v;
+  }
+
+ private:
+  static constexpr size_t kEntries = 8;
+  std::mutex m_;
+  std::vector<std::pair<std::vector<float>, V>> entries_;
+  size_t next_ = 0;
+};
 
 }  // namespace
 
@@ -142,17 +174,21 @@ float Profile::eval(float rho) const {
 }
 
 double Profile::moment1() const {
-  float rec[BK_P_SIZE];
-  write_record(rec, 1.f);
-  // Midpoint rule on a fine grid: 1e5 panels put the error below 1e-7 for the
-  // smooth families and below 1e-5 for the donut's and table's kinks.
-  const int n = 100000;
-  double acc = 0;
-  for (int i = 0; i < n; ++i) {
-    double r = (i + 0.5) / n;
-    acc += bk_profile_eval(rec, (float)r) * r;
-  }
-  return acc / n;
+  std::vector<float> rec(BK_P_SIZE);
+  write_record(rec.data(), 1.f);
+  rec.insert(rec.end(), table.begin(), table.end());
+  static Memo<double> memo;
+  return memo.get(rec, [&] {
+    // Midpoint rule on a fine grid: 1e5 panels put the error below 1e-7 for the
+    // smooth families and below 1e-5 for the donut's and table's kinks.
+    const int n = 100000;
+    double acc = 0;
+    for (int i = 0; i < n; ++i) {
+      double r = (i + 0.5) / n;
+      acc += bk_profile_eval(rec.data(), (float)r) * r;
+    }
+    return acc / n;
+  });
 }
 
 void Profile::write_record(float* rec, float norm) const {
@@ -196,6 +232,19 @@ void Lens::write_aperture(float* L) const {
 }
 
 std::vector<float> Lens::block(int width, int height) const {
+  // what the block depends on: the profiles' records, the aperture fields and the size
+  std::vector<float> key(2 * BK_P_SIZE + 7);
+  far.write_record(&key[0], 1.f);
+  near.write_record(&key[BK_P_SIZE], 1.f);
+  const float f[7] = {(float)blades, rotation_deg, curvature, cat_k, cat_gamma, (float)width, (float)height};
+  std::copy(f, f + 7, &key[2 * BK_P_SIZE]);
+  key.insert(key.end(), far.table.begin(), far.table.end());  // (whole, should a record hold less)
+  key.insert(key.end(), near.table.begin(), near.table.end());
+  static Memo<std::vector<float>> memo;
+  return memo.get(key, [&] { return build_block(width, height); });
+}
+
+std::vector<float> Lens::build_block(int width, int height) const {
   std::vector<float> L(BK_L_SIZE, 0.f);
   write_aperture(L.data());
   L[BK_L_HALFDIAG] = (float)(0.5 * std::sqrt((double)width * width + (double)height * height));

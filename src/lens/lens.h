@@ -66,12 +66,17 @@ struct Lens {
   double theta_integral() const;
   // The flat float block the shared maths reads, for an image of width x height
   // pixels whose optical centre is the image centre.
+  // (Kept for the process, keyed by the lens's fields and the size: the
+  // same every frame of a sequence.)
   std::vector<float> block(int width, int height) const;
   // Writes the diaphragm and cat's eye fields of a lens block.
   void write_aperture(float* L) const;
   // The outline as a convex polygon (x0, y0, x1, y1, ...) counter-clockwise in
   // camera coordinates; L is a block with the blade data filled in.
   std::vector<float> outline_polygon(const float* L) const;
+
+ private:
+  std::vector<float> build_block(int width, int height) const;
 };
 
 // The diaphragm and cat's eye fields of a lens block (BK_L_BLADES .. the blade
