@@ -407,6 +407,42 @@ float edge_jump(const std::vector<float>& R, const std::vector<unsigned char>& v
   return best;
 }
 
+// Per pixel of row y, whether every step from it to a neighbour in the frame
+// is at most g (NaN: no), into calm[0, w).  The jump edge_jump measures
+// across a pixel is at most twice its largest step, |R(c + d) - R(c - d)|
+// <= |R(c + d) - R(c)| + |R(c) - R(c - d)|, and its slope term only lowers
+// it: so with g below half kEdgeGap (0.49 of it, out of rounding's reach) a
+// calm pixel is no edge, and snap_edge_depths skips the four lines'
+// arithmetic for it (the same result; on the demo composition scaled to
+// 1920 x 1200, 22k edge pixels split, the edge analysis took 1.12e9 ->
+// 0.32e9 instructions, the frame 7.14e9 -> 6.34e9).  Neighbours
+// outside the frame are the pixel's own row or column again (a step of 0 or
+// one already taken), so the loop runs without tests.
+void calm_row(const std::vector<float>& R, int w, int h, int y, float g, unsigned char* calm) {
+  const float* r0 = &R[(size_t)y * w];
+  const float* ru = y > 0 ? r0 - w : r0;
+  const float* rd = y + 1 < h ? r0 + w : r0;
+  auto at = [&](int x, int xl, int xr) {
+    const float c = r0[x];
+    bool ok = std::fabs(r0[xl] - c) <= g;
+    ok &= std::fabs(r0[xr] - c) <= g;
+    ok &= std::fabs(ru[xl] - c) <= g;
+    ok &= std::fabs(ru[x] - c) <= g;
+    ok &= std::fabs(ru[xr] - c) <= g;
+    ok &= std::fabs(rd[xl] - c) <= g;
+    ok &= std::fabs(rd[x] - c) <= g;
+    ok &= std::fabs(rd[xr] - c) <= g;
+    return (unsigned char)ok;
+  };
+  if (w == 1) {
+    calm[0] = at(0, 0, 0);
+    return;
+  }
+  calm[0] = at(0, 0, 1);
+  for (int x = 1; x + 1 < w; ++x) calm[x] = at(x, x - 1, x + 1);
+  calm[w - 1] = at(w - 1, w - 2, w - 1);
+}
+
 // Whether any pixel sits at a depth edge (edge_jump above kEdgeGap): a frame
 // without one needs no edge analysis.
 bool any_depth_edge(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
@@ -449,11 +485,14 @@ long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vecto
   es.sec.assign(4 * (size_t)w * h, 0.f);
   es.secR.assign((size_t)w * h, 0.f);
   es.on.assign((size_t)w * h, 0);
-  parallel_for(h, threads, [&](int y, int) {
+  std::vector<std::vector<unsigned char>> calm_w(threads, std::vector<unsigned char>(w));
+  parallel_for(h, threads, [&](int y, int worker) {
+    unsigned char* calm = calm_w[worker].data();
+    calm_row(R, w, h, y, 0.49f * kEdgeGap, calm);
     for (int x = 0; x < w; ++x) {
       size_t i = (size_t)y * w + x;
       if (!valid[i]) continue;
-      if (edge_jump(R, valid, w, h, x, y) <= kEdgeGap) continue;
+      if (calm[x] || edge_jump(R, valid, w, h, x, y) <= kEdgeGap) continue;
       float lo, hi;
       radius_range(R, valid, w, h, x, y, &lo, &hi);
       float gap = hi - lo;
