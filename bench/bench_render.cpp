@@ -5,7 +5,7 @@
 //   bench_render [--width 1920] [--height 1080] [--radii 8,16,32,64]
 //                [--paths opencl,cpu] [--modes fast,bands,span,exact] [--detail 8]
 //                [--reps 3] [--csv bench_render.csv] [--lens vintage|LENS.json]
-//                [--frame ramp|constant] [--layers 16]
+//                [--frame ramp|constant|PASS.exr] [--layers 16]
 //
 // Modes: fast = the CLI default (levels of detail at --detail PX, stamps for
 // the full-resolution sprites below 8 px), bands = levels of detail with every
@@ -19,7 +19,11 @@
 // near limit through focus to the far limit) with a band of HDR highlights,
 // through the artist camera so the largest radius is exactly the one asked.
 // --frame constant blurs every pixel by exactly R_max (the case the platform
-// notes measured for disc gathers and tile-binned sprites).
+// notes measured for disc gathers and tile-binned sprites).  --frame PASS.exr
+// renders a pass from disk (its colour and planar depth, its own size),
+// focused at its bokeh:focus_distance attribute (else its median depth),
+// through the artist camera scaled so that its largest radius is R_max: a
+// scene with depth edges, which the ramp has none of.
 #include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -37,6 +41,7 @@
 #include <thread>
 
 #include "cl/cl.h"
+#include "image/pass.h"
 #include "lens/lens.h"
 #include "splat/render.h"
 
@@ -47,10 +52,11 @@ namespace {
 struct Frame {
   int w, h;
   std::vector<float> rgba, z;
+  double focus = 3.0, scale = 1000.0;  // the artist camera's
 };
 
 Frame make_frame(int w, int h, double focus, double rmax, double scale, bool constant) {
-  Frame f{w, h, std::vector<float>((size_t)w * h * 4), std::vector<float>((size_t)w * h)};
+  Frame f{w, h, std::vector<float>((size_t)w * h * 4), std::vector<float>((size_t)w * h), focus, scale};
   if (constant) {
     // the platform prototype's case: every pixel blurred by exactly rmax
     float z = (float)(1.0 / (1.0 / focus - rmax / scale));
@@ -81,6 +87,35 @@ Frame make_frame(int w, int h, double focus, double rmax, double scale, bool con
   return f;
 }
 
+// A pass from disk (--frame PASS.exr), its camera scaled so that its largest
+// radius is rmax.  (Read once, before the children are forked: a child of a
+// process whose image library has started threads must not call it again.)
+Frame load_frame(const std::string& path) {
+  ReadOptions ro;
+  ro.keep_extra = false;
+  RenderPass pass = read_pass(path, ro);
+  Frame f{pass.width, pass.height, std::move(pass.rgba), std::move(pass.depth)};
+  std::vector<float> zs;
+  for (float z : f.z)
+    if (std::isfinite(z) && z > 0.f) zs.push_back(z);
+  if (zs.empty()) throw std::runtime_error(path + ": no finite positive depth");
+  auto it = pass.attributes.find("bokeh:focus_distance");
+  if (it != pass.attributes.end()) f.focus = std::stod(it->second);
+  else {
+    std::nth_element(zs.begin(), zs.begin() + zs.size() / 2, zs.end());
+    f.focus = zs[zs.size() / 2];
+  }
+  return f;
+}
+
+// The artist scale that makes the frame's largest radius rmax.
+double scale_for(const Frame& f, double rmax) {
+  double m = 0;  // (at infinity too: 1 / z = 0)
+  for (float z : f.z)
+    if (z > 0.f) m = std::max(m, std::fabs(1.0 / f.focus - 1.0 / (double)z));
+  return m > 0 ? rmax / m : 1.0;
+}
+
 struct Result {
   double median_ms = 0, min_ms = 0, max_ms = 0, peak_mb = 0;
   double prep_ms = 0, norm_ms = 0, gather_ms = 0, lod_ms = 0;
@@ -109,8 +144,8 @@ Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, in
   Result r;
   Camera cam;
   cam.mode = Camera::Mode::Artist;
-  cam.focus = 3.0;
-  cam.artist_scale = 1000.0;
+  cam.focus = f.focus;
+  cam.artist_scale = f.scale;
   cam.max_radius = rmax;
   FrameInput in;
   in.rgba = f.rgba.data();
@@ -266,10 +301,28 @@ int main(int argc, char** argv) {
     else {
       std::fprintf(stderr, "usage: bench_render [--width W] [--height H] [--radii 8,16] [--paths opencl,cpu] "
                            "[--modes fast,bands,span,exact] [--detail PX] [--layers N] [--reps N] [--csv F] [--lens PRESET] "
-                           "[--frame ramp|constant]\n");
+                           "[--frame ramp|constant|PASS.exr]\n");
       return 2;
     }
   }
+  const bool from_file = frame != "ramp" && frame != "constant";
+  Frame disk;
+  if (from_file) {  // its own size
+    try {
+      disk = load_frame(frame);
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "bench_render: %s\n", e.what());
+      return 2;
+    }
+    w = disk.w;
+    h = disk.h;
+  }
+  auto frame_for = [&](double rmax) {
+    if (!from_file) return make_frame(w, h, 3.0, rmax, 1000.0, frame == "constant");
+    Frame f = disk;
+    f.scale = scale_for(f, rmax);
+    return f;
+  };
   // a preset name, or a lens file (ends in .json)
   Lens lens = lens_name.size() > 5 && lens_name.substr(lens_name.size() - 5) == ".json" ? load_lens(lens_name)
                                                                                      : preset(lens_name);
@@ -288,7 +341,7 @@ int main(int argc, char** argv) {
   for (const std::string& p : split(paths)) {
     const bool ocl = p == "opencl";
     Result fl;
-    if (!in_child([&] { return run_floor(make_frame(w, h, 3.0, 8.0, 1000.0, frame == "constant"), ocl, 20); }, &fl)) {
+    if (!in_child([&] { return run_floor(frame_for(8.0), ocl, 20); }, &fl)) {
       std::printf("%-7s floor FAILED: %s\n", p.c_str(), fl.err);
       continue;
     }
@@ -305,7 +358,7 @@ int main(int argc, char** argv) {
         Result r;
         bool ok = in_child(
             [&] {
-              Frame f = make_frame(w, h, 3.0, rmax, 1000.0, frame == "constant");
+              Frame f = frame_for(rmax);
               return run_config(f, lens, rmax, ocl, reps, d, m == "exact", m == "fast", layers);
             },
             &r);
