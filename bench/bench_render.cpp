@@ -41,6 +41,7 @@
 #include <thread>
 
 #include "cl/cl.h"
+#include "image/camera_attrs.h"
 #include "image/pass.h"
 #include "lens/lens.h"
 #include "splat/render.h"
@@ -94,13 +95,23 @@ Frame load_frame(const std::string& path) {
   ReadOptions ro;
   ro.keep_extra = false;
   RenderPass pass = read_pass(path, ro);
+  // depth to planar z as bokeh render does: the file's bokeh:depth_mode
+  // (default z), a distance through its camera's focal length in pixels
+  auto attr = [&](const char* k) {
+    auto it = pass.attributes.find(k);
+    return it == pass.attributes.end() ? std::string() : it->second;
+  };
+  const std::string dm = attr(attr::kDepthMode), fl = attr(attr::kFocalLength), sw = attr(attr::kSensorWidth);
+  const double fx = !fl.empty() && !sw.empty() ? std::stod(fl) / std::stod(sw) * pass.full_width : 0.0;
+  convert_depth(pass.depth, pass.width, pass.height, pass.x0, pass.y0, pass.full_width, pass.full_height,
+                pass.full_x, pass.full_y, parse_depth_mode(dm.empty() ? "z" : dm), fx);
   Frame f{pass.width, pass.height, std::move(pass.rgba), std::move(pass.depth)};
   std::vector<float> zs;
   for (float z : f.z)
     if (std::isfinite(z) && z > 0.f) zs.push_back(z);
   if (zs.empty()) throw std::runtime_error(path + ": no finite positive depth");
-  auto it = pass.attributes.find("bokeh:focus_distance");
-  if (it != pass.attributes.end()) f.focus = std::stod(it->second);
+  const std::string fd = attr(attr::kFocus);
+  if (!fd.empty()) f.focus = std::stod(fd);
   else {
     std::nth_element(zs.begin(), zs.begin() + zs.size() / 2, zs.end());
     f.focus = zs[zs.size() / 2];

@@ -412,12 +412,14 @@ float edge_jump(const std::vector<float>& R, const std::vector<unsigned char>& v
 // across a pixel is at most twice its largest step, |R(c + d) - R(c - d)|
 // <= |R(c + d) - R(c)| + |R(c) - R(c - d)|, and its slope term only lowers
 // it: so with g below half kEdgeGap (0.49 of it, out of rounding's reach) a
-// calm pixel is no edge, and snap_edge_depths skips the four lines'
-// arithmetic for it (the same result; on the demo composition scaled to
+// calm pixel (kCalmStep) is no edge, and any_depth_edge and
+// snap_edge_depths skip the four lines' arithmetic for it (the same result;
+// on the demo composition scaled to
 // 1920 x 1200, 22k edge pixels split, the edge analysis took 1.12e9 ->
 // 0.32e9 instructions, the frame 7.14e9 -> 6.34e9).  Neighbours
 // outside the frame are the pixel's own row or column again (a step of 0 or
 // one already taken), so the loop runs without tests.
+constexpr float kCalmStep = 0.49f * kEdgeGap;
 void calm_row(const std::vector<float>& R, int w, int h, int y, float g, unsigned char* calm) {
   const float* r0 = &R[(size_t)y * w];
   const float* ru = y > 0 ? r0 - w : r0;
@@ -444,35 +446,19 @@ void calm_row(const std::vector<float>& R, int w, int h, int y, float g, unsigne
 }
 
 // Whether any pixel sits at a depth edge (edge_jump above kEdgeGap): a frame
-// without one needs no edge analysis.
+// without one needs no edge analysis.  (Until 8dea2a1 a frame of valid
+// pixels took a test of its own, no neighbour step above kEdgeGap / 2, the
+// same argument as calm_row's; it could say yes where edge_jump found no
+// edge, and the analysis then ran for nothing.)
 bool any_depth_edge(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
                     int threads) {
   std::vector<unsigned char> row(h, 0);
-  if (std::find(valid.begin(), valid.end(), 0) == valid.end()) {
-    // every pixel valid: two pixels of a 3x3 window are at most two king's
-    // moves apart, so no neighbour pair differing by more than kEdgeGap / 2
-    // means no window spreading by more than kEdgeGap, and the jump across a
-    // pixel is at most its window's spread (a cheap, safe test)
-    const float g = 0.5f * kEdgeGap;
-    parallel_for(h, threads, [&](int y, int) {
-      const float* r0 = &R[(size_t)y * w];
-      const float* r1 = y + 1 < h ? r0 + w : r0;
-      int hit = 0;
-      for (int x = 0; x < w; ++x) {
-        float c = r0[x];
-        hit |= std::fabs(c - r1[x]) > g;
-        if (x + 1 < w) hit |= (std::fabs(c - r0[x + 1]) > g) | (std::fabs(c - r1[x + 1]) > g);
-        if (x > 0) hit |= std::fabs(c - r1[x - 1]) > g;
-      }
-      row[y] = (unsigned char)hit;
-    });
-    return std::find(row.begin(), row.end(), 1) != row.end();
-  }
-  parallel_for(h, threads, [&](int y, int) {
-    for (int x = 0; x < w && !row[y]; ++x) {
-      if (!valid[(size_t)y * w + x]) continue;
-      if (edge_jump(R, valid, w, h, x, y) > kEdgeGap) row[y] = 1;
-    }
+  std::vector<std::vector<unsigned char>> calm_w(threads, std::vector<unsigned char>(w));
+  parallel_for(h, threads, [&](int y, int worker) {
+    unsigned char* calm = calm_w[worker].data();
+    calm_row(R, w, h, y, kCalmStep, calm);
+    for (int x = 0; x < w && !row[y]; ++x)
+      if (valid[(size_t)y * w + x] && !calm[x] && edge_jump(R, valid, w, h, x, y) > kEdgeGap) row[y] = 1;
   });
   return std::find(row.begin(), row.end(), 1) != row.end();
 }
@@ -488,7 +474,7 @@ long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vecto
   std::vector<std::vector<unsigned char>> calm_w(threads, std::vector<unsigned char>(w));
   parallel_for(h, threads, [&](int y, int worker) {
     unsigned char* calm = calm_w[worker].data();
-    calm_row(R, w, h, y, 0.49f * kEdgeGap, calm);
+    calm_row(R, w, h, y, kCalmStep, calm);
     for (int x = 0; x < w; ++x) {
       size_t i = (size_t)y * w + x;
       if (!valid[i]) continue;
@@ -1612,11 +1598,27 @@ constexpr int kStripeCl = 64;
 // stripes of sh rows over a frame of `rows`
 int stripe_count(int rows, int sh) { return (rows + sh - 1) / sh; }
 
+// The order in which to hand out tasks of the given estimated costs: the
+// dearest first, ties in index order.  Tasks are independent (each writes
+// only its own rows), so the order changes no pixel; it keeps the units busy
+// to the end: the stripes' work lies unevenly along the frame (on the
+// full-lens ramp at R = 64 the four stripes about the focus plane, with most
+// of the stamped sprites, took 60-150 ms each on one core, the others 4-20),
+// and one of them taken last left the other core idle for 19-108 ms.
+std::vector<int> heavy_first(const std::vector<long>& cost) {
+  std::vector<int> order(cost.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = (int)i;
+  std::stable_sort(order.begin(), order.end(), [&](int a, int b) { return cost[a] > cost[b]; });
+  return order;
+}
+
 // The coarse levels' table for bk_stripe_lod_task (BK_LV_SIZE ints a level)
 // at stripes of sh rows; *ntasks their stripes in all, *per the largest
-// scratch one of them takes (floats).
-std::vector<int> lod_tasks(const Particles& P, int sh, int* ntasks, size_t* per) {
+// scratch one of them takes (floats), *order the tasks dearest first
+// (heavy_first; a task's cost: the particles of its level rows).
+std::vector<int> lod_tasks(const Particles& P, int sh, int* ntasks, size_t* per, std::vector<int>* order) {
   std::vector<int> t(P.levels.size() * BK_LV_SIZE);
+  std::vector<long> cost;
   *ntasks = 0;
   *per = 0;
   for (size_t i = 0; i < P.levels.size(); ++i) {
@@ -1637,46 +1639,23 @@ std::vector<int> lod_tasks(const Particles& P, int sh, int* ntasks, size_t* per)
     m[BK_LV_TASK0] = *ntasks;
     *ntasks += stripe_count(Lv.lh, sh);
     *per = std::max(*per, bk_stripe_scratch(Lv.nslots, sh, Lv.lw, 0));
+    const int* rs = &P.lrowstart[Lv.rbase];
+    for (int y0 = 0; y0 < Lv.lh; y0 += sh) {
+      // level image rows [y0, y0 + sh) hold the particle rows r + roff
+      const int r0 = std::max(0, y0 - Lv.roff), r1 = std::min(Lv.nrows, y0 + sh - Lv.roff);
+      cost.push_back(r1 > r0 ? rs[r1] - rs[r0] : 0);
+    }
   }
+  *order = heavy_first(cost);
   return t;
-}
-
-// The order in which to hand out tasks of the given estimated costs: the
-// dearest first, ties in index order.  Tasks are independent (each writes
-// only its own rows), so the order changes no pixel; it keeps the units busy
-// to the end: the stripes' work lies unevenly along the frame (on the
-// full-lens ramp at R = 64 the four stripes about the focus plane, with most
-// of the stamped sprites, took 60-150 ms each on one core, the others 4-20),
-// and one of them taken last left the other core idle for up to 85 ms.
-std::vector<int> heavy_first(const std::vector<long>& cost) {
-  std::vector<int> order(cost.size());
-  for (size_t i = 0; i < order.size(); ++i) order[i] = (int)i;
-  std::stable_sort(order.begin(), order.end(), [&](int a, int b) { return cost[a] > cost[b]; });
-  return order;
 }
 
 // The estimated cost of each full-resolution stripe of sh rows: the work of
 // the particle rows in it (P.rowcost, all grids).
 std::vector<int> stripe_order(const Particles& P, int sh) {
   std::vector<long> cost(stripe_count(P.h, sh), 0);
-  for (int g = 0; g < P.ngrids && !P.rowcost.empty(); ++g)
+  for (int g = 0; g < P.ngrids; ++g)
     for (int gy = P.pad; gy < P.pad + P.h; ++gy) cost[(gy - P.pad) / sh] += P.rowcost[(size_t)g * P.ph + gy];
-  return heavy_first(cost);
-}
-
-// The same for the coarse levels' tasks (lod_tasks): the particles in each
-// task's level rows.
-std::vector<int> lod_order(const Particles& P, int sh, int ntasks) {
-  std::vector<long> cost(ntasks, 0);
-  int task = 0;
-  for (const Level& Lv : P.levels) {
-    const int* rs = &P.lrowstart[Lv.rbase];
-    for (int y0 = 0; y0 < Lv.lh; y0 += sh, ++task) {
-      // level image rows [y0, y0 + sh) hold the particle rows r + roff
-      const int r0 = std::max(0, y0 - Lv.roff), r1 = std::min(Lv.nrows, y0 + sh - Lv.roff);
-      if (r1 > r0) cost[task] = rs[r1] - rs[r0];
-    }
-  }
   return heavy_first(cost);
 }
 
@@ -1755,12 +1734,12 @@ void render_cpu(Particles& P, std::vector<float>& out, int threads, bool avx2, R
   // stripes would leave a thread idle at its end)
   int ntasks = 0;
   size_t lod_scratch = 0;
-  const std::vector<int> lvinfo = lod_tasks(P, kStripe, &ntasks, &lod_scratch);
+  std::vector<int> lorder;
+  const std::vector<int> lvinfo = lod_tasks(P, kStripe, &ntasks, &lod_scratch, &lorder);
   const int nstripes = stripe_count(P.h, kStripe);
   Progress prog("render (cpu)", ntasks + nstripes);
   std::atomic<int> done{0};
   std::vector<GridVec<float>> bufs(threads);
-  const std::vector<int> lorder = lod_order(P, kStripe, ntasks);
   parallel_for(ntasks, threads, [&](int i, int worker) {
     const int task = lorder[i];
     auto& D = bufs[worker];
@@ -1874,7 +1853,8 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   int sh = kStripeCl;
   int ntasks = 0;
   size_t lod_per = 0;
-  std::vector<int> lvinfo = lod_tasks(P, sh, &ntasks, &lod_per);
+  std::vector<int> lorder;
+  std::vector<int> lvinfo = lod_tasks(P, sh, &ntasks, &lod_per, &lorder);
   const int nstripes = stripe_count(P.h, sh);
   Progress prog("render (opencl)", ntasks + nstripes);
   int done = 0;
@@ -1891,7 +1871,6 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
     set_arg(kl, 11, sizeof(int), &per);
     set_arg(kl, 15, sizeof(cl_mem), blod.ptr());
     set_arg(kl, 16, sizeof(cl_mem), blodflags.ptr());
-    const std::vector<int> lorder = lod_order(P, sh, ntasks);
     ClBuffer blorder(ro(lorder));
     set_arg(kl, 18, sizeof(cl_mem), blorder.ptr());
     ClBuffer scr;
