@@ -599,23 +599,6 @@ void Camera::validate() const {
             "must be finite and beyond the focal length (" + fmt(focal_mm / unit_mm) + " scene units)");
 }
 
-double Camera::radius_px(double z, int width_px) const {
-  double R;
-  if (mode == Mode::Artist) {
-    double inv = std::isinf(z) ? 0.0 : 1.0 / z;
-    R = artist_scale * (1.0 / focus - inv);
-  } else {
-    double A = focal_mm / fstop;
-    double S = focus * unit_mm;
-    double c = std::isinf(z) ? A * focal_mm / (S - focal_mm)
-                             : A * focal_mm * (z * unit_mm - S) / (z * unit_mm * (S - focal_mm));
-    R = 0.5 * c * width_px / sensor_width_mm;
-  }
-  if (R > max_radius) R = max_radius;
-  if (R < -max_radius) R = -max_radius;
-  return R;
-}
-
 std::string Camera::describe() const {
   std::ostringstream o;
   if (mode == Mode::Artist)

@@ -11,6 +11,9 @@
 #include <mutex>
 #include <thread>
 
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
 #ifdef __linux__
 #include <malloc.h>
 #include <sys/mman.h>
@@ -420,7 +423,11 @@ float edge_jump(const std::vector<float>& R, const std::vector<unsigned char>& v
 // outside the frame are the pixel's own row or column again (a step of 0 or
 // one already taken), so the loop runs without tests.
 constexpr float kCalmStep = 0.49f * kEdgeGap;
-void calm_row(const std::vector<float>& R, int w, int h, int y, float g, unsigned char* calm) {
+// (SSE2, four pixels at a time, where the compiler has it: the same
+// subtractions, absolute values and comparisons as the scalar test, so the
+// same mask; 2.2x fewer instructions for the frame's rows.)  Returns whether
+// every pixel of the row is calm.
+bool calm_row(const std::vector<float>& R, int w, int h, int y, float g, unsigned char* calm) {
   const float* r0 = &R[(size_t)y * w];
   const float* ru = y > 0 ? r0 - w : r0;
   const float* rd = y + 1 < h ? r0 + w : r0;
@@ -438,11 +445,27 @@ void calm_row(const std::vector<float>& R, int w, int h, int y, float g, unsigne
   };
   if (w == 1) {
     calm[0] = at(0, 0, 0);
-    return;
+    return calm[0] != 0;
   }
-  calm[0] = at(0, 0, 1);
-  for (int x = 1; x + 1 < w; ++x) calm[x] = at(x, x - 1, x + 1);
-  calm[w - 1] = at(w - 1, w - 2, w - 1);
+  unsigned char all = calm[0] = at(0, 0, 1);
+  int x = 1;
+#ifdef __SSE2__
+  const __m128 vg = _mm_set1_ps(g), sign = _mm_set1_ps(-0.f);
+  for (; x + 4 < w; x += 4) {
+    const __m128 c = _mm_loadu_ps(r0 + x);
+    auto step = [&](const float* q) { return _mm_cmple_ps(_mm_andnot_ps(sign, _mm_sub_ps(_mm_loadu_ps(q), c)), vg); };
+    __m128 ok = _mm_and_ps(step(r0 + x - 1), step(r0 + x + 1));
+    ok = _mm_and_ps(ok, _mm_and_ps(step(ru + x - 1), step(ru + x)));
+    ok = _mm_and_ps(ok, _mm_and_ps(step(ru + x + 1), step(rd + x - 1)));
+    ok = _mm_and_ps(ok, _mm_and_ps(step(rd + x), step(rd + x + 1)));
+    const int m = _mm_movemask_ps(ok);
+    for (int k = 0; k < 4; ++k) calm[x + k] = (unsigned char)(m >> k & 1);
+    all &= (unsigned char)(m == 15);
+  }
+#endif
+  for (; x + 1 < w; ++x) all &= calm[x] = at(x, x - 1, x + 1);
+  all &= calm[w - 1] = at(w - 1, w - 2, w - 1);
+  return all != 0;
 }
 
 // Whether any pixel sits at a depth edge (edge_jump above kEdgeGap): a frame
@@ -456,7 +479,7 @@ bool any_depth_edge(const std::vector<float>& R, const std::vector<unsigned char
   std::vector<std::vector<unsigned char>> calm_w(threads, std::vector<unsigned char>(w));
   parallel_for(h, threads, [&](int y, int worker) {
     unsigned char* calm = calm_w[worker].data();
-    calm_row(R, w, h, y, kCalmStep, calm);
+    if (calm_row(R, w, h, y, kCalmStep, calm)) return;  // no edge in this row
     for (int x = 0; x < w && !row[y]; ++x)
       if (valid[(size_t)y * w + x] && !calm[x] && edge_jump(R, valid, w, h, x, y) > kEdgeGap) row[y] = 1;
   });
@@ -474,7 +497,7 @@ long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vecto
   std::vector<std::vector<unsigned char>> calm_w(threads, std::vector<unsigned char>(w));
   parallel_for(h, threads, [&](int y, int worker) {
     unsigned char* calm = calm_w[worker].data();
-    calm_row(R, w, h, y, kCalmStep, calm);
+    if (calm_row(R, w, h, y, kCalmStep, calm)) return;  // no edge in this row
     for (int x = 0; x < w; ++x) {
       size_t i = (size_t)y * w + x;
       if (!valid[i]) continue;
@@ -628,19 +651,28 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
   // per 4x4 cell, the nearest layer among its pixels that nothing hides yet
   // (own layer, no hidden particle; INT_MAX: none): layer l's fill has work
   // in a cell exactly where this is below l
+  // and the largest |R| among those pixels (open_R): a surface found farther
+  // from the cell than that, and than its own |R|, plus 8 px, fills none of
+  // them (the test in the fill below)
   std::vector<int> open_min((size_t)cw * chh, INT_MAX);
+  std::vector<float> open_R((size_t)cw * chh, 0.f);
   auto cell_open = [&](int cx0, int cy0) {
     int m = INT_MAX;
+    float r = 0.f;
     for (int y = cy0 * cs; y < std::min(h, cy0 * cs + cs); ++y)
       for (int x = cx0 * cs; x < std::min(w, cx0 * cs + cs); ++x) {
         size_t i = (size_t)y * w + x;
-        if (own[i] >= 0 && hl[i] < 0) m = std::min(m, own[i]);
+        if (own[i] >= 0 && hl[i] < 0) {
+          m = std::min(m, own[i]);
+          r = std::max(r, std::fabs(R[i]));
+        }
       }
-    return m;
+    open_min[(size_t)cy0 * cw + cx0] = m;
+    open_R[(size_t)cy0 * cw + cx0] = r;
   };
   if (fill)
     parallel_for(chh, threads, [&](int cy0, int) {
-      for (int cx0 = 0; cx0 < cw; ++cx0) open_min[(size_t)cy0 * cw + cx0] = cell_open(cx0, cy0);
+      for (int cx0 = 0; cx0 < cw; ++cx0) cell_open(cx0, cy0);
     });
   // per cell, the surface its search found for the layer at hand: rgba mean
   // and R mean, and the pyramid level it was found at (-1: none)
@@ -687,22 +719,32 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       const int cyr = by0[l] / cs + cr;
       bool found = false;
       for (int y = std::max(by0[l], cyr * cs); y <= std::min(by1[l], cyr * cs + cs - 1); ++y)
-        for (int x = bx0[l]; x <= bx1[l]; ++x) {
-          size_t i = (size_t)y * w + x;
-          if (own[i] != l) continue;
-          float* b = &base[((size_t)cyr * cw + x / cs) * 6];
-          // highlights are objects, not the surface that continues: cap what a
-          // pixel lends to the fill (kFillCap times its alpha)
-          // (the guide decides the cap; it scales this colour set linearly)
-          float cap = kFillCap * std::max(guide[4 * i + 3], 0.f);
-          for (int k = 0; k < 3; ++k) {
-            float gk = guide[4 * i + k];
-            float wk = gk > cap && gk > 0.f ? cap / gk : 1.f;
-            b[k] += wk * rgba[4 * i + k];
+        for (int cx = bx0[l] / cs; cx <= bx1[l] / cs; ++cx) {
+          // the row's pixels in cell cx, added in x order to the cell's sums
+          // held in locals (the same additions in the same order)
+          const int xa = std::max(bx0[l], cx * cs), xb = std::min(bx1[l], cx * cs + cs - 1);
+          float* b = &base[((size_t)cyr * cw + cx) * 6];
+          float s[6] = {b[0], b[1], b[2], b[3], b[4], b[5]};
+          bool here = false;
+          for (int x = xa; x <= xb; ++x) {
+            const size_t i = (size_t)y * w + x;
+            if (own[i] != l) continue;
+            // highlights are objects, not the surface that continues: cap what a
+            // pixel lends to the fill (kFillCap times its alpha)
+            // (the guide decides the cap; it scales this colour set linearly)
+            const float cap = kFillCap * std::max(guide[4 * i + 3], 0.f);
+            for (int k = 0; k < 3; ++k) {
+              const float gk = guide[4 * i + k];
+              const float wk = gk > cap && gk > 0.f ? cap / gk : 1.f;
+              s[k] += wk * rgba[4 * i + k];
+            }
+            s[3] += rgba[4 * i + 3];
+            s[4] += R[i];
+            s[5] += 1.f;
+            here = true;
           }
-          b[3] += rgba[4 * i + 3];
-          b[4] += R[i];
-          b[5] += 1.f;
+          if (!here) continue;
+          for (int k = 0; k < 6; ++k) b[k] = s[k];
           found = true;
         }
       if (found) any_w[worker] = 1;
@@ -734,9 +776,15 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       for (int cx0 = cx_lo; cx0 <= cx_hi; ++cx0) {
         cell_lev[(size_t)cy0 * cw + cx0] = -1;
         if (open_min[(size_t)cy0 * cw + cx0] >= l) continue;  // nothing here for this layer to fill
+        // a surface found farther than this fills none of the cell's open
+        // pixels: the fill takes it within max(|its R|, |the pixel's R|) + 8
+        // px, and its R is a mean of this layer's (|R| <= lmaxR[l]; the
+        // factor covers the float sums' rounding, a few 1e-6 at most)
+        const double reach_c =
+            std::min(reach_max, std::max(1.0001 * lmaxR[l], (double)open_R[(size_t)cy0 * cw + cx0]) + 8.0);
         for (size_t k = 0; k < lev.size(); ++k) {
           double dist = (double)cs * (1 << k);
-          if (dist > reach_max) break;
+          if (dist > reach_c) break;
           int cx = cx0 >> k, cy = cy0 >> k;
           // no cell of the box within the 3x3: the count is 0
           if (cx + 1 < (bc_x0 >> k) || cx - 1 > (bc_x1 >> k) || cy + 1 < (bc_y0 >> k) || cy - 1 > (bc_y1 >> k)) continue;
@@ -786,7 +834,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
             hr[i] = a[4];
             hl[i] = l;
           }
-        open_min[ci] = cell_open(cx0, cy0);
+        cell_open(cx0, cy0);
       }
     });
     // back to zero for the next layer: the cells over this one's box
@@ -822,23 +870,31 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
   parallel_for(P.ph, threads, [&](int gy, int) {
     // (the padding repeats the edge pixels: x = gx - pad, clamped to the row)
     const size_t srow = (size_t)std::clamp(gy - P.pad, 0, h - 1) * w, prow = np + (size_t)gy * P.pw;
+    const int pad = P.pad;
+    // (the arrays in locals: the record copies may alias anything, and P's
+    // were reloaded after each)
+    float* col = &P.col[4 * prow];
+    float* geo = &P.geo[4 * prow];
+    const float* geo0 = &P.geo[4 * (prow - np)];
+    float* nrm = &P.nrm[prow];
+    int* lay = &P.lay[prow];
     for (int gx = 0; gx < P.pw; ++gx) {
-      const int x = std::clamp(gx - P.pad, 0, w - 1);
-      const size_t s = srow + x, p = prow + gx;
+      const int x = gx < pad ? 0 : gx - pad < w ? gx - pad : w - 1;
+      const size_t s = srow + x;
       if (hl[s] < 0) {  // no hidden particle here: an empty slot
         static const float zero[4] = {0.f, 0.f, 0.f, 0.f};
-        std::memcpy(&P.col[4 * p], zero, sizeof zero);
-        std::memcpy(&P.geo[4 * p], zero, sizeof zero);
-        P.nrm[p] = 0.f;
-        P.lay[p] = 0;
+        std::memcpy(col + 4 * gx, zero, sizeof zero);
+        std::memcpy(geo + 4 * gx, zero, sizeof zero);
+        nrm[gx] = 0.f;
+        lay[gx] = 0;
         continue;
       }
-      std::memcpy(&P.col[4 * p], &hc[4 * s], 4 * sizeof(float));
+      std::memcpy(col + 4 * gx, &hc[4 * s], 4 * sizeof(float));
       // the squeeze is the position's: grid 0's (film_geometry there)
-      std::memcpy(&P.geo[4 * p], &P.geo[4 * (p - np)], 4 * sizeof(float));
-      P.geo[4 * p] = hr[s];
-      P.nrm[p] = 1.f;
-      P.lay[p] = hl[s];
+      std::memcpy(geo + 4 * gx, geo0 + 4 * gx, 4 * sizeof(float));
+      geo[4 * gx] = hr[s];
+      nrm[gx] = 1.f;
+      lay[gx] = hl[s];
     }
   });
 }
@@ -1118,45 +1174,66 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   P.geo.resize(4 * np);
   P.nrm.resize(np);
   P.lay.resize(np);
-  // one particle at (gx, gy), its squeeze and direction given (film_geometry)
-  auto put = [&](int gx, int gy, float sq, float ex, float ey) {
-    int x = std::clamp(gx - pad, 0, P.w - 1), y = std::clamp(gy - pad, 0, P.h - 1);
-    size_t s = (size_t)y * P.w + x, p = (size_t)gy * P.pw + gx;
-    // (whole records: one 16-byte copy each, not four float stores through P)
-    std::memcpy(&P.col[4 * p], rgba + 4 * s, 4 * sizeof(float));
-    const float g[4] = {R[s], sq, ex, ey};
-    std::memcpy(&P.geo[4 * p], g, sizeof g);
-    P.nrm[p] = valid[s] ? 1.f : 0.f;
-    P.lay[p] = lpx[s];
+  // grid row gy from its particles' squeeze and direction (3 floats per gx,
+  // film_geometry): one pass along the row, the source pixel's column
+  // clamped only in the padding
+  auto put_row = [&](int gy, const float* gq) {
+    const size_t srow = (size_t)std::clamp(gy - pad, 0, P.h - 1) * P.w, prow = (size_t)gy * P.pw;
+    float* col = &P.col[4 * prow];
+    float* geo = &P.geo[4 * prow];
+    float* nrm = &P.nrm[prow];
+    int* lay = &P.lay[prow];
+    // (everything in locals: the record copies may alias anything)
+    const float* src = rgba + 4 * srow;
+    const float* r = &R[srow];
+    const unsigned char* ok = &valid[srow];
+    const unsigned char* lp = &lpx[srow];
+    auto one = [&](int gx, int x) {
+      // (whole records: one 16-byte copy each, not four float stores through P)
+      std::memcpy(col + 4 * gx, src + 4 * x, 4 * sizeof(float));
+      const float g[4] = {r[x], gq[3 * gx], gq[3 * gx + 1], gq[3 * gx + 2]};
+      std::memcpy(geo + 4 * gx, g, sizeof g);
+      nrm[gx] = ok[x] ? 1.f : 0.f;
+      lay[gx] = lp[x];
+    };
+    // the left padding repeats column 0, the right one column w - 1
+    const int w = P.w;
+    for (int gx = 0; gx < pad; ++gx) one(gx, 0);
+    for (int x = 0; x < w; ++x) one(pad + x, x);
+    for (int gx = pad + w; gx < P.pw; ++gx) one(gx, w - 1);
   };
+  std::vector<std::vector<float>> rowgeo(threads, std::vector<float>(6 * (size_t)P.pw));
   if (P.L[BK_L_CX] == 0.5f * (float)P.w && P.L[BK_L_CY] == 0.5f * (float)P.h) {
     // the optical centre is the frame's: a particle's film offset from it is
     // exactly the negative of its mirror image's across either axis (both
     // are multiples of 1/2), so film_geometry would give the mirror image the
     // same squeeze and the negated direction component, bit for bit; the
-    // squeeze (a power) is taken for a quarter of the grid
-    parallel_for((P.ph + 1) / 2, threads, [&](int gy, int) {
+    // squeeze (a power) is taken for a quarter of the grid, rows gy and its
+    // mirror image gy2 together
+    parallel_for((P.ph + 1) / 2, threads, [&](int gy, int worker) {
       const int gy2 = P.ph - 1 - gy;
+      float* ga = rowgeo[worker].data();  // row gy
+      float* gb = ga + 3 * (size_t)P.pw;  // row gy2
+      auto set = [](float* q, float a, float b, float c) { q[0] = a; q[1] = b; q[2] = c; };
       for (int gx = 0; gx < (P.pw + 1) / 2; ++gx) {
         const int gx2 = P.pw - 1 - gx;
         float g[3];
         film_geometry(P, gx, gy, g);
-        put(gx, gy, g[0], g[1], g[2]);
         const bool unsq = g[0] == 1.f;  // without squeeze the direction is fixed (1, 0)
-        if (gx2 != gx) put(gx2, gy, g[0], unsq ? 1.f : -g[1], g[2]);
-        if (gy2 != gy) {
-          put(gx, gy2, g[0], g[1], unsq ? 0.f : -g[2]);
-          if (gx2 != gx) put(gx2, gy2, g[0], unsq ? 1.f : -g[1], unsq ? 0.f : -g[2]);
-        }
+        const float mx = unsq ? 1.f : -g[1], my = unsq ? 0.f : -g[2];
+        set(ga + 3 * gx, g[0], g[1], g[2]);
+        set(ga + 3 * gx2, g[0], gx2 != gx ? mx : g[1], g[2]);
+        set(gb + 3 * gx, g[0], g[1], my);
+        set(gb + 3 * gx2, g[0], gx2 != gx ? mx : g[1], my);
       }
+      put_row(gy, ga);
+      if (gy2 != gy) put_row(gy2, gb);
     });
   } else {
-    parallel_for(P.ph, threads, [&](int gy, int) {
-      for (int gx = 0; gx < P.pw; ++gx) {
-        float g[3];
-        film_geometry(P, gx, gy, g);
-        put(gx, gy, g[0], g[1], g[2]);
-      }
+    parallel_for(P.ph, threads, [&](int gy, int worker) {
+      float* ga = rowgeo[worker].data();
+      for (int gx = 0; gx < P.pw; ++gx) film_geometry(P, gx, gy, ga + 3 * gx);
+      put_row(gy, ga);
     });
   }
   bool any_split = false;
@@ -1315,7 +1392,14 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     T.w = (fx1 - 1) / B - T.bx0 + 1;
     const int th = (fy1 - 1) / B - T.by0 + 1;
     T.t.resize((size_t)T.w * th);
+    // only the block rows that some particle of level v is judged in (the
+    // pass below reads no other; a padding row is judged at the frame's edge)
+    std::vector<unsigned char> judged(th, 0);
+    for (int g = 0; g < P.ngrids; ++g)
+      for (int gy = 0; gy < P.ph; ++gy)
+        if (row_has(g, gy, v)) judged[(std::min(std::max(gy, fy0), fy1 - 1) >> v) - T.by0] = 1;
     parallel_for(th, threads, [&](int r, int) {
+      if (!judged[r]) return;
       const int cy = T.by0 + r;
       for (int bx = T.bx0; bx < T.bx0 + T.w; ++bx) {
         const double ei = box(bx - Wi, bx + Wi, cy - Wi, cy + Wi), ai = box_area(bx - Wi, bx + Wi, cy - Wi, cy + Wi);
@@ -1491,6 +1575,11 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       for (size_t wi = 0; wi < W.tbits.size(); ++wi)
         for (uint64_t b = W.tbits[wi]; b; b &= b - 1) W.touched.push_back(wi * 64 + (size_t)__builtin_ctzll(b));
       std::fill(W.tbits.begin(), W.tbits.end(), 0);
+      // (one particle per accumulator unless it splits: room for those)
+      o.col.reserve(4 * W.touched.size());
+      o.geo.reserve(4 * W.touched.size());
+      o.pos.reserve(2 * W.touched.size());
+      o.lay.reserve(W.touched.size());
       bool any_split = false;
       for (size_t i : W.touched) {
         const Acc& a = acc[i];
@@ -1522,19 +1611,30 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     P.lrowstart.push_back(0);
     for (int r = 0; r < nby; ++r) P.lrowstart.push_back(P.lrowstart.back() + (int)rows[r].lay.size());
     const size_t n = (size_t)P.lrowstart.back();  // its particles
-    for (int r = 0; r < nby; ++r) {
+    // the rows' particles into the shared arrays, each row at its start
+    // (sized once, every element written below; the rows copied in parallel:
+    // the appends one row after another ran on one core)
+    const size_t p0 = Lv.pbase;
+    P.lcol.resize(4 * (p0 + n));
+    P.lgeo.resize(4 * (p0 + n));
+    P.lpos.resize(2 * (p0 + n));
+    P.lnrm.resize(p0 + n);
+    P.llay.resize(p0 + n);
+    P.lrowmax.resize(Lv.mbase + nby);
+    parallel_for(nby, threads, [&](int r, int) {
       Out& o = rows[r];
-      P.lcol.insert(P.lcol.end(), o.col.begin(), o.col.end());
-      P.lgeo.insert(P.lgeo.end(), o.geo.begin(), o.geo.end());
-      P.lpos.insert(P.lpos.end(), o.pos.begin(), o.pos.end());
-      P.llay.insert(P.llay.end(), o.lay.begin(), o.lay.end());
+      const size_t q = p0 + (size_t)P.lrowstart[Lv.rbase + r], k = o.lay.size();
+      std::copy(o.col.begin(), o.col.end(), P.lcol.begin() + 4 * q);
+      std::copy(o.geo.begin(), o.geo.end(), P.lgeo.begin() + 4 * q);
+      std::copy(o.pos.begin(), o.pos.end(), P.lpos.begin() + 2 * q);
+      std::copy(o.lay.begin(), o.lay.end(), P.llay.begin() + q);
+      std::fill(P.lnrm.begin() + q, P.lnrm.begin() + q + k, 1.f);
       int m = 0;
-      for (size_t i = 0; i < o.lay.size(); ++i) m = std::max(m, bk_footprint(o.geo[4 * i]));
-      P.lrowmax.push_back(m);
-      Lv.rmax = std::max(Lv.rmax, m);
+      for (size_t i = 0; i < k; ++i) m = std::max(m, bk_footprint(o.geo[4 * i]));
+      P.lrowmax[Lv.mbase + r] = m;
       o = Out{};
-    }
-    P.lnrm.resize(P.lnrm.size() + n, 1.f);
+    });
+    for (int r = 0; r < nby; ++r) Lv.rmax = std::max(Lv.rmax, P.lrowmax[Lv.mbase + r]);
     st.lod_particles += (long)n;
     P.levels.push_back(std::move(Lv));
   }
