@@ -607,47 +607,12 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     float maxR[BK_MAX_LAYERS];
   };
   std::vector<RowBox> rowbox(h);
-  parallel_for(h, threads, [&](int y, int) {
-    RowBox b;  // on the stack: rows that share a cache line are not written per pixel
-    for (int l = 0; l < L; ++l) { b.x0[l] = w; b.x1[l] = -1; b.maxR[l] = 0.f; }
-    for (int x = 0; x < w; ++x) {
-      const size_t i = (size_t)y * w + x;
-      const int l = valid[i] ? lpx[i] : -1;
-      own[i] = l;
-      if (l < 0) continue;
-      b.x0[l] = std::min(b.x0[l], x);
-      b.x1[l] = std::max(b.x1[l], x);
-      b.maxR[l] = std::max(b.maxR[l], std::fabs(R[i]));
-    }
-    rowbox[y] = b;
-  });
-  std::vector<int> bx0(L, w), bx1(L, -1), by0(L, h), by1(L, -1);
-  std::vector<float> lmaxR(L, 0.f);
-  for (int y = 0; y < h; ++y)
-    for (int l = 0; l < L; ++l) {
-      const RowBox& b = rowbox[y];
-      if (b.x1[l] < 0) continue;
-      bx0[l] = std::min(bx0[l], b.x0[l]); bx1[l] = std::max(bx1[l], b.x1[l]);
-      by0[l] = std::min(by0[l], y); by1[l] = std::max(by1[l], y);
-      lmaxR[l] = std::max(lmaxR[l], b.maxR[l]);
-    }
   // hidden particle per pixel: colour, R, layer (-1 none)
-  // (the far parts of split edge pixels take the second grid first)
+  // (the far parts of split edge pixels take the second grid first; the
+  // colour and R are read only where the layer is set, and set with it)
   GridVec<float> hc = uninit_huge<float>((size_t)w * h * 4), hr = uninit_huge<float>((size_t)w * h);
   GridVec<int> hl = uninit_huge<int>((size_t)w * h);
   const bool splits = !es.on.empty();
-  parallel_for(h, threads, [&](int y, int) {
-    for (size_t i = (size_t)y * w; i < (size_t)(y + 1) * w; ++i)
-      if (splits && es.on[i]) {
-        for (int k = 0; k < 4; ++k) hc[4 * i + k] = es.sec[4 * i + k];
-        hr[i] = es.secR[i];
-        hl[i] = plan.layer_of(es.secR[i]);
-      } else {
-        for (int k = 0; k < 4; ++k) hc[4 * i + k] = 0.f;
-        hr[i] = 0.f;
-        hl[i] = -1;
-      }
-  });
   // per 4x4 cell, the nearest layer among its pixels that nothing hides yet
   // (own layer, no hidden particle; INT_MAX: none): layer l's fill has work
   // in a cell exactly where this is below l
@@ -670,10 +635,43 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     open_min[(size_t)cy0 * cw + cx0] = m;
     open_R[(size_t)cy0 * cw + cx0] = r;
   };
-  if (fill)
-    parallel_for(chh, threads, [&](int cy0, int) {
+  // one pass per row of cells: its pixel rows' own layers, boxes and hidden
+  // particles, then its cells
+  parallel_for(chh, threads, [&](int cy0, int) {
+    for (int y = cy0 * cs; y < std::min(h, cy0 * cs + cs); ++y) {
+      RowBox b;  // on the stack: rows that share a cache line are not written per pixel
+      for (int l = 0; l < L; ++l) { b.x0[l] = w; b.x1[l] = -1; b.maxR[l] = 0.f; }
+      for (int x = 0; x < w; ++x) {
+        const size_t i = (size_t)y * w + x;
+        const int l = valid[i] ? lpx[i] : -1;
+        own[i] = l;
+        if (splits && es.on[i]) {
+          for (int k = 0; k < 4; ++k) hc[4 * i + k] = es.sec[4 * i + k];
+          hr[i] = es.secR[i];
+          hl[i] = plan.layer_of(es.secR[i]);
+        } else {
+          hl[i] = -1;
+        }
+        if (l < 0) continue;
+        b.x0[l] = std::min(b.x0[l], x);
+        b.x1[l] = std::max(b.x1[l], x);
+        b.maxR[l] = std::max(b.maxR[l], std::fabs(R[i]));
+      }
+      rowbox[y] = b;
+    }
+    if (fill)
       for (int cx0 = 0; cx0 < cw; ++cx0) cell_open(cx0, cy0);
-    });
+  });
+  std::vector<int> bx0(L, w), bx1(L, -1), by0(L, h), by1(L, -1);
+  std::vector<float> lmaxR(L, 0.f);
+  for (int y = 0; y < h; ++y)
+    for (int l = 0; l < L; ++l) {
+      const RowBox& b = rowbox[y];
+      if (b.x1[l] < 0) continue;
+      bx0[l] = std::min(bx0[l], b.x0[l]); bx1[l] = std::max(bx1[l], b.x1[l]);
+      by0[l] = std::min(by0[l], y); by1[l] = std::max(by1[l], y);
+      lmaxR[l] = std::max(lmaxR[l], b.maxR[l]);
+    }
   // per cell, the surface its search found for the layer at hand: rgba mean
   // and R mean, and the pyramid level it was found at (-1: none)
   GridVec<float> cell = uninit_huge<float>((size_t)cw * chh * 5);
