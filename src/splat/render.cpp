@@ -425,7 +425,8 @@ float edge_jump(const std::vector<float>& R, const std::vector<unsigned char>& v
 constexpr float kCalmStep = 0.49f * kEdgeGap;
 // (SSE2, four pixels at a time, where the compiler has it: the same
 // subtractions, absolute values and comparisons as the scalar test, so the
-// same mask; 2.2x fewer instructions for the frame's rows.)  Returns whether
+// same mask; 2.6x fewer instructions on the 1080p ramp and the 1200p demo;
+// other targets take the scalar loop.)  Returns whether
 // every pixel of the row is calm.
 bool calm_row(const std::vector<float>& R, int w, int h, int y, float g, unsigned char* calm) {
   const float* r0 = &R[(size_t)y * w];
