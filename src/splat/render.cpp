@@ -338,7 +338,8 @@ void film_geometry(const Particles& P, int gx, int gy, float* g) {
 // Edge pixels split between two surfaces (snap_edge_depths).
 struct EdgeSplit {
   std::vector<float> prim;          // the pixels' colours, the near part where split
-  std::vector<float> sec, secR;     // the far part of a split pixel: colour, radius
+  GridVec<float> sec, secR;         // the far part of a split pixel: colour, radius
+                                    // (set and read only where on: not zeroed)
   std::vector<unsigned char> on;    // split here
 };
 
@@ -492,8 +493,8 @@ long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vecto
   std::vector<float> out(R);
   std::vector<long> moved(h, 0);
   es.prim.assign(rgba, rgba + 4 * (size_t)w * h);
-  es.sec.assign(4 * (size_t)w * h, 0.f);
-  es.secR.assign((size_t)w * h, 0.f);
+  es.sec.resize(4 * (size_t)w * h);
+  es.secR.resize((size_t)w * h);
   es.on.assign((size_t)w * h, 0);
   std::vector<std::vector<unsigned char>> calm_w(threads, std::vector<unsigned char>(w));
   parallel_for(h, threads, [&](int y, int worker) {
@@ -1106,8 +1107,8 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   if (deep) {
     // the surface behind takes the second grid, as the far parts of split pixels do
     es.on.assign(n, 0);
-    es.sec.assign(4 * n, 0.f);
-    es.secR.assign(n, 0.f);
+    es.sec.resize(4 * n);
+    es.secR.resize(n);
     for (size_t i = 0; i < n; ++i) {
       const float* c = in.behind_rgba + 4 * i;
       if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f) continue;
