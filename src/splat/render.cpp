@@ -165,6 +165,16 @@ void parallel_for(int n, int threads, F&& f) {
   for (auto& t : pool) t.join();
 }
 
+// f(gx, x) along a row of a particle grid padded by pad on each side of a
+// frame w wide: x is the frame column that grid column gx repeats (column 0
+// in the left padding, w - 1 in the right one), in gx order.
+template <class F>
+void padded_row(int pad, int w, F&& f) {
+  for (int gx = 0; gx < pad; ++gx) f(gx, 0);
+  for (int x = 0; x < w; ++x) f(pad + x, x);
+  for (int gx = pad + w; gx < w + 2 * pad; ++gx) f(gx, w - 1);
+}
+
 }  // namespace
 
 // The blend zone's half-width as a fraction of the narrower of its two
@@ -868,9 +878,8 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
   P.nrm.resize(2 * np);
   P.lay.resize(2 * np);
   parallel_for(P.ph, threads, [&](int gy, int) {
-    // (the padding repeats the edge pixels: x = gx - pad, clamped to the row)
+    // (the padding repeats the edge pixels: padded_row)
     const size_t srow = (size_t)std::clamp(gy - P.pad, 0, h - 1) * w, prow = np + (size_t)gy * P.pw;
-    const int pad = P.pad;
     // (the arrays in locals: the record copies may alias anything, and P's
     // were reloaded after each)
     float* col = &P.col[4 * prow];
@@ -878,8 +887,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     const float* geo0 = &P.geo[4 * (prow - np)];
     float* nrm = &P.nrm[prow];
     int* lay = &P.lay[prow];
-    for (int gx = 0; gx < P.pw; ++gx) {
-      const int x = gx < pad ? 0 : gx - pad < w ? gx - pad : w - 1;
+    padded_row(P.pad, w, [&](int gx, int x) {
       const size_t s = srow + x;
       if (hl[s] < 0) {  // no hidden particle here: an empty slot
         static const float zero[4] = {0.f, 0.f, 0.f, 0.f};
@@ -887,7 +895,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
         std::memcpy(geo + 4 * gx, zero, sizeof zero);
         nrm[gx] = 0.f;
         lay[gx] = 0;
-        continue;
+        return;
       }
       std::memcpy(col + 4 * gx, &hc[4 * s], 4 * sizeof(float));
       // the squeeze is the position's: grid 0's (film_geometry there)
@@ -895,7 +903,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
       geo[4 * gx] = hr[s];
       nrm[gx] = 1.f;
       lay[gx] = hl[s];
-    }
+    });
   });
 }
 
@@ -1175,8 +1183,7 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   P.nrm.resize(np);
   P.lay.resize(np);
   // grid row gy from its particles' squeeze and direction (3 floats per gx,
-  // film_geometry): one pass along the row, the source pixel's column
-  // clamped only in the padding
+  // film_geometry): one pass along the row (padded_row)
   auto put_row = [&](int gy, const float* gq) {
     const size_t srow = (size_t)std::clamp(gy - pad, 0, P.h - 1) * P.w, prow = (size_t)gy * P.pw;
     float* col = &P.col[4 * prow];
@@ -1188,19 +1195,14 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
     const float* r = &R[srow];
     const unsigned char* ok = &valid[srow];
     const unsigned char* lp = &lpx[srow];
-    auto one = [&](int gx, int x) {
+    padded_row(pad, P.w, [&](int gx, int x) {
       // (whole records: one 16-byte copy each, not four float stores through P)
       std::memcpy(col + 4 * gx, src + 4 * x, 4 * sizeof(float));
       const float g[4] = {r[x], gq[3 * gx], gq[3 * gx + 1], gq[3 * gx + 2]};
       std::memcpy(geo + 4 * gx, g, sizeof g);
       nrm[gx] = ok[x] ? 1.f : 0.f;
       lay[gx] = lp[x];
-    };
-    // the left padding repeats column 0, the right one column w - 1
-    const int w = P.w;
-    for (int gx = 0; gx < pad; ++gx) one(gx, 0);
-    for (int x = 0; x < w; ++x) one(pad + x, x);
-    for (int gx = pad + w; gx < P.pw; ++gx) one(gx, w - 1);
+    });
   };
   std::vector<std::vector<float>> rowgeo(threads, std::vector<float>(6 * (size_t)P.pw));
   if (P.L[BK_L_CX] == 0.5f * (float)P.w && P.L[BK_L_CY] == 0.5f * (float)P.h) {
