@@ -576,6 +576,43 @@ TEST(Stamps, FramesMatchTheBandPath) {
   }
 }
 
+// A flat opaque field through the cat's-eye lens at a constant radius of
+// 6 px (full-resolution sprites, from stamps by default).  A stamp takes
+// the squeeze node nearest its particle's (docs/renderer.md, "Stamps"), so
+// where neighbours fall on either side of a node cell's edge they take
+// different stamps, and the field's alpha departs from the band path's
+// along the cells' edges, as curves.  (The band path's own field is not
+// exactly 1 either where the sprites' shape changes from pixel to pixel, as
+// a scatter's is.)  Measured here: stamps 0.0037 from 1, bands 0.0010, the
+// two 0.0030 apart; on the 1080p frame 0.0052 and 0.0001.  A change that makes
+// the curves stronger fails.
+TEST(Stamps, FlatFieldKeepsItsSqueezeGridFaint) {
+  Camera cam = bt::artist_camera(2.0, 100.0);
+  cam.max_radius = 60;
+  Lens l = preset("cats-eye");
+  const int W = 320, H = 200;
+  bt::Frame f(W, H, (float)bt::depth_for_radius(cam, 6.0, W), 0.5f, 0.5f, 0.5f, 1.f);
+  auto run = [&](bool stamps) {
+    RenderOptions o;
+    o.stamps = stamps;
+    o.path = RenderOptions::Path::Cpu;
+    return render_frame(f.input(), cam, l, o, nullptr);
+  };
+  const auto a = run(true), b = run(false);
+  double da = 0, db = 0, dab = 0;
+  for (int y = 12; y < H - 12; ++y)
+    for (int x = 12; x < W - 12; ++x) {
+      const size_t i = 4 * ((size_t)y * W + x) + 3;
+      da = std::max(da, std::fabs(a[i] - 1.0));
+      db = std::max(db, std::fabs(b[i] - 1.0));
+      dab = std::max(dab, std::fabs((double)a[i] - b[i]));
+    }
+  std::printf("flat field at R 6, largest |alpha - 1| inside: stamps %.5f, bands %.5f; apart %.5f\n", da, db, dab);
+  EXPECT_LT(db, 0.0015);
+  EXPECT_LT(dab, 0.005);
+  EXPECT_GT(dab, 0.5 * db);  // (the stamps' grid shows; if it stops showing, tighten the bound above)
+}
+
 // The C++ path's stripes built for AVX2 (render.cpp, stripe_avx2) against
 // the baseline x86-64 build: the same element-wise operations, so the same
 // bytes, on the textured scene through the cat's-eye lens (stamps, spans,
