@@ -1528,15 +1528,23 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
         W.tbits.assign((W.acc.size() + 63) / 64, 0);
       }
       std::vector<Acc>& acc = W.acc;
+      // (the arrays in locals: the byte and bit stores may alias anything,
+      // and P's were reloaded after each)
+      const unsigned char* pl = plev.data();
+      const unsigned char* kp = keep.data();
+      const float* col = P.col.data();
+      const float* geo = P.geo.data();
+      const int* lay = P.lay.data();
       auto members = [&](auto&& f) {
         for (int g = 0; g < P.ngrids; ++g)
           for (int y = std::max(by * B, -P.pad); y < std::min(by * B + B, P.h + P.pad); ++y) {
             if (!row_has(g, y + P.pad, v)) continue;
+            const size_t p0 = (size_t)g * np + (size_t)(y + P.pad) * P.pw;
             for (int gx = 0; gx < P.pw; ++gx) {
-              size_t p = (size_t)g * np + (size_t)(y + P.pad) * P.pw + gx;
-              if (plev[p] != v || keep[p]) continue;
-              const float* c = &P.col[4 * p];
-              const float* wc = &weight_col[4 * p];
+              const size_t p = p0 + gx;
+              if (pl[p] != v || kp[p]) continue;
+              const float* c = col + 4 * p;
+              const float* wc = weight_col + 4 * p;
               if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f && wc[0] == 0.f && wc[1] == 0.f &&
                   wc[2] == 0.f && wc[3] == 0.f)
                 continue;
@@ -1545,70 +1553,35 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
           }
       };
       // The members' sums.  A run of members with the same accumulator (a
-      // block's stretch of a row in one layer) adds into a copy in locals,
+      // block's stretch of a row in one layer) adds into a copy in a local,
       // stored when the run ends: the same additions in the same order
-      // (through the array, each member's stores and reloads of its ten sums
-      // took about half the pass's instructions).  The arrays in locals too:
-      // the bit stores may alias anything.
+      // (through the array, each member's stores and reloads of its sums
+      // took about half the pass's instructions).
       {
-        const unsigned char* pl = plev.data();
-        const unsigned char* kp = keep.data();
-        const float* col = P.col.data();
-        const float* wcol = weight_col;
-        const float* geo = P.geo.data();
-        const int* lay = P.lay.data();
-        const int* sl = slot.data();
-        uint64_t* tb = W.tbits.data();
-        Acc* ac = acc.data();
-        const size_t nsl = (size_t)Lv.nslots;
         size_t ci = SIZE_MAX;
-        double c0 = 0, c1 = 0, c2 = 0, c3 = 0, ae = 0, aex = 0, aey = 0, aeR = 0;
-        float rmin = 0, rmax = 0;
-        int an = 0;
-        auto store = [&] {
-          if (ci == SIZE_MAX) return;
-          Acc& a = ac[ci];
-          a.c[0] = c0; a.c[1] = c1; a.c[2] = c2; a.c[3] = c3;
-          a.e = ae; a.ex = aex; a.ey = aey; a.eR = aeR;
-          a.rmin = rmin; a.rmax = rmax; a.n = an;
-        };
-        for (int g = 0; g < P.ngrids; ++g)
-          for (int y = std::max(by * B, -P.pad); y < std::min(by * B + B, P.h + P.pad); ++y) {
-            if (!row_has(g, y + P.pad, v)) continue;
-            const size_t p0 = (size_t)g * np + (size_t)(y + P.pad) * P.pw;
-            const double yc = y + 0.5;
-            for (int gx = 0; gx < P.pw; ++gx) {
-              const size_t p = p0 + gx;
-              if (pl[p] != v || kp[p]) continue;
-              const float* c = col + 4 * p;
-              const float* wc = wcol + 4 * p;
-              if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f && wc[0] == 0.f && wc[1] == 0.f &&
-                  wc[2] == 0.f && wc[3] == 0.f)
-                continue;
-              const int x = gx - P.pad;
-              const size_t i = (size_t)(floor_shr(x, v) - bx0) * nsl + sl[lay[p]];
-              if (i != ci) {
-                store();
-                ci = i;
-                const Acc& a = ac[i];
-                if (a.n == 0) tb[i >> 6] |= 1ull << (i & 63);
-                c0 = a.c[0]; c1 = a.c[1]; c2 = a.c[2]; c3 = a.c[3];
-                ae = a.e; aex = a.ex; aey = a.ey; aeR = a.eR;
-                rmin = a.rmin; rmax = a.rmax; an = a.n;
-              }
-              const double e = particle_energy(wc) + 1e-4 * std::max(0.f, wc[3]) + 1e-30;
-              c0 += c[0]; c1 += c[1]; c2 += c[2]; c3 += c[3];
-              ae += e;
-              aex += e * (x + 0.5);
-              aey += e * yc;
-              const float R = geo[4 * p];
-              aeR += e * R;
-              rmin = std::min(rmin, R);
-              rmax = std::max(rmax, R);
-              ++an;
-            }
+        Acc a = empty;
+        members([&](size_t p, int x, int y) {
+          const size_t i = (size_t)(floor_shr(x, v) - bx0) * Lv.nslots + slot[lay[p]];
+          if (i != ci) {
+            if (ci != SIZE_MAX) acc[ci] = a;
+            ci = i;
+            a = acc[i];
+            if (a.n == 0) W.tbits[i >> 6] |= 1ull << (i & 63);
           }
-        store();
+          const float* c = col + 4 * p;
+          const float* wc = weight_col + 4 * p;
+          const double e = particle_energy(wc) + 1e-4 * std::max(0.f, wc[3]) + 1e-30;
+          for (int k = 0; k < 4; ++k) a.c[k] += c[k];
+          a.e += e;
+          a.ex += e * (x + 0.5);
+          a.ey += e * (y + 0.5);
+          const float R = geo[4 * p];
+          a.eR += e * R;
+          a.rmin = std::min(a.rmin, R);
+          a.rmax = std::max(a.rmax, R);
+          ++a.n;
+        });
+        if (ci != SIZE_MAX) acc[ci] = a;
       }
       Out& o = rows[r];
       // level coordinates (margin 1, bk_lod_fetch_row): full-resolution position fx -> fx / B + 0.5
