@@ -451,7 +451,7 @@ BK_FN float bk_span_area(BK_CONST const float* L, float R, float s, int cls) {
 #define BK_STAMP_IDR_FINE 64.0f
 #define BK_STAMP_IDR 16.0f
 #define BK_STAMP_NFINE 128 /* BK_STAMP_RFINE * BK_STAMP_IDR_FINE */
-#define BK_STAMP_IDQ 200.0f  /* 1 / the squeeze-vector grid's spacing */
+#define BK_STAMP_IDQ 64.0f  /* 1 / the squeeze-vector grid's spacing */
 #define BK_STAMP_H 9         /* footprint of the largest node, 8 px */
 #define BK_STAMP_ROWS (2 * BK_STAMP_H + 1)
 #define BK_STAMP_COLS (2 * BK_STAMP_H + 3) /* difference entries; centre column BK_STAMP_H + 1 */
@@ -535,80 +535,119 @@ BK_FN void bk_stamp_build(BK_CONST const float* L, float R, float s, float ex, f
   }
 }
 
-/* The columns [j, je] of row dy of the blend of stamps A and B (h the larger
- * footprint) where either stamp is not zero, within the sprite's [ja, jb]
- * (the rest add nothing); j > je: none. */
-BK_FN void bk_stamp_row_cols(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, int h, int dy, int* j,
-                             int* je) {
-  BK_GLOBAL const float* ea = A + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
-  BK_GLOBAL const float* eb = Bs + BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
-  const int fa = bk_float_as_int(ea[0]), fb = bk_float_as_int(eb[0]);
-  const int la = bk_float_as_int(ea[1]), lb = bk_float_as_int(eb[1]);
-  const int f = fa < fb ? fa : fb, l = la > lb ? la : lb;
+/* A sprite blends the stamps at the vertices of one simplex of the node
+ * lattice (radius node, squeeze node across, squeeze node down): at most
+ * BK_STAMP_NV of them (bk_stamp_sprite). */
+#define BK_STAMP_NV 4
+
+/* The columns [j, je] of row dy of a blend of stamps S0..S3 (h the largest
+ * footprint; a simplex of fewer vertices repeats its last) where any of them
+ * is not zero, within the sprite's [ja, jb] (the rest add nothing); j > je:
+ * none. */
+BK_FN void bk_stamp_row_cols(BK_GLOBAL const float* S0, BK_GLOBAL const float* S1, BK_GLOBAL const float* S2,
+                             BK_GLOBAL const float* S3, int h, int dy, int* j, int* je) {
+  const int r = BK_STAMP_SIZE + 2 * (dy + BK_STAMP_H);
+  const int f0 = bk_float_as_int(S0[r]), f1 = bk_float_as_int(S1[r]);
+  const int f2 = bk_float_as_int(S2[r]), f3 = bk_float_as_int(S3[r]);
+  const int l0 = bk_float_as_int(S0[r + 1]), l1 = bk_float_as_int(S1[r + 1]);
+  const int l2 = bk_float_as_int(S2[r + 1]), l3 = bk_float_as_int(S3[r + 1]);
+  const int fa = f0 < f1 ? f0 : f1, fb = f2 < f3 ? f2 : f3, f = fa < fb ? fa : fb;
+  const int la = l0 > l1 ? l0 : l1, lb = l2 > l3 ? l2 : l3, l = la > lb ? la : lb;
   const int ja = BK_STAMP_H + 1 - h, jb = BK_STAMP_H + 2 + h;
   *j = ja > f ? ja : f;
   *je = jb < l ? jb : l;
 }
 
-/* The last pair of stamps a stripe added (bk_stamp_sprite): pc[0], pc[1]
- * their slots (-1: none yet), then per row dy in [-h, h] (h their larger
- * footprint, which the slots' nodes fix) at 2 + 2 (dy + BK_STAMP_H) its
- * columns (bk_stamp_row_cols), then the lower node's key and h.  Neighbouring
- * particles mostly take the same pair (the same radius bin and squeeze node),
- * and then share the slots and the rows' columns. */
-#define BK_STAMP_PAIR (4 + 2 * BK_STAMP_ROWS)
-#define BK_STAMP_PAIR_KEY (2 + 2 * BK_STAMP_ROWS)
+/* The last simplex of stamps a stripe added (bk_stamp_sprite), ints:
+ * its slots at BK_SP_SLOT + k (k < BK_STAMP_NV; the first -1: none yet),
+ * per row dy in [-h, h] (h their largest footprint, which the nodes fix) at
+ * BK_SP_COLS + 2 (dy + BK_STAMP_H) its columns (bk_stamp_row_cols), then the
+ * base node's key, the simplex's code (its vertex order and count) and h.
+ * Neighbouring particles mostly take the same simplex (the same radius bin,
+ * squeeze cell and order of their fractions), and then share the slots and
+ * the rows' columns. */
+#define BK_SP_SLOT 0
+#define BK_SP_COLS BK_STAMP_NV
+#define BK_SP_KEY (BK_STAMP_NV + 2 * BK_STAMP_ROWS)
+#define BK_SP_CODE (BK_SP_KEY + 1)
+#define BK_SP_H (BK_SP_KEY + 2)
+#define BK_STAMP_PAIR (BK_SP_KEY + 3)
+BK_FN void bk_stamp_pair_init(int* pc) {
+  for (int k = 0; k < BK_STAMP_NV; ++k) pc[BK_SP_SLOT + k] = -1;
+  pc[BK_SP_H] = -1;
+}
 
-/* Adds colour cc times the blend (1 - t) A + t B of two stamps over sprite
- * rows [dy0, dy1] (D at row dy0, rows rstride apart) about column cx, h the
- * larger footprint, cols the pair's row columns (BK_STAMP_PAIR, from its
- * entry 2).  Entries left of the frame fold into its first column (a clipped
- * span's start), entries right of its last difference entry are dropped, as
- * bk_span_add clips. */
-BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, float t, int h, int dy0, int dy1,
+/* Entry j's weight in the blend w0 S0 + w1 S1 (+ w2 S2 + w3 S3 when four),
+ * one entry; the loops of bk_stamp_add round four at a time the same. */
+BK_FN float bk_stamp_w1(BK_GLOBAL const float* S0, BK_GLOBAL const float* S1, BK_GLOBAL const float* S2,
+                        BK_GLOBAL const float* S3, const float* w, int four, int j) {
+  return four ? (S0[j] * w[0] + S1[j] * w[1]) + (S2[j] * w[2] + S3[j] * w[3]) : S0[j] * w[0] + S1[j] * w[1];
+}
+
+/* Adds colour pair c2 times four entries' weights wv at p (two pixels per
+ * bk_float8). */
+BK_FN void bk_stamp_acc4(BK_GLOBAL float* p, bk_float8 c2, bk_float4 wv) {
+  bk_st8(bk_ld8(p) + c2 * bk_pair8(wv, 0, 1), p);
+  bk_st8(bk_ld8(p + 8) + c2 * bk_pair8(wv, 2, 3), p + 8);
+}
+
+/* Adds colour cc times the blend of stamps S0..S3 (weights w; a simplex of
+ * nv < 4 vertices repeats its last with weight 0) over sprite rows
+ * [dy0, dy1] (D at row dy0, rows rstride apart) about column cx, h the
+ * largest footprint, cols the simplex's row columns (BK_STAMP_PAIR, from
+ * BK_SP_COLS).  Entries left of the frame fold into its first column (a
+ * clipped span's start), entries right of its last difference entry are
+ * dropped, as bk_span_add clips. */
+BK_FN void bk_stamp_add(BK_GLOBAL const float* S0, BK_GLOBAL const float* S1, BK_GLOBAL const float* S2,
+                        BK_GLOBAL const float* S3, const float* w, int nv, int h, int dy0, int dy1,
                         BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc, const int* cols) {
   const bk_float4 c = bk_f4(cc[0], cc[1], cc[2], cc[3]);
   const bk_float8 c2 = bk_f8(c, c);
+  const float w0 = w[0], w1 = w[1], w2 = w[2], w3 = w[3];
+  const int four = nv > 2;
   const int off = cx - (BK_STAMP_H + 1);
   int ja = BK_STAMP_H + 1 - h, jb = BK_STAMP_H + 2 + h;
   /* inside the frame, neither fold nor clip: the rows' columns as they are */
   const int inside = off + ja >= 0 && off + jb <= width;
   if (off + jb > width) jb = width - off;
   for (int dy = dy0; dy <= dy1; ++dy) {
-    BK_GLOBAL const float* a = A + (dy + BK_STAMP_H) * BK_STAMP_COLS;
-    BK_GLOBAL const float* b = Bs + (dy + BK_STAMP_H) * BK_STAMP_COLS;
+    const int ro = (dy + BK_STAMP_H) * BK_STAMP_COLS;
+    BK_GLOBAL const float *a0 = S0 + ro, *a1 = S1 + ro;
     BK_GLOBAL float* d = D + (dy - dy0) * rstride;
     int j, je;
     if (inside) {
       j = cols[2 * (dy + BK_STAMP_H)];
       je = cols[2 * (dy + BK_STAMP_H) + 1];
     } else {
-      bk_stamp_row_cols(A, Bs, h, dy, &j, &je);
+      bk_stamp_row_cols(S0, S1, S2, S3, h, dy, &j, &je);
       if (je > jb) je = jb;
       if (off + j < 0) {
-        float w = 0.0f;
-        for (; j <= je && off + j <= 0; ++j) w += a[j] + t * (b[j] - a[j]);
-        bk_st4(bk_ld4(d) + c * w, d);
+        float wf = 0.0f;
+        for (; j <= je && off + j <= 0; ++j) wf += bk_stamp_w1(a0, a1, S2 + ro, S3 + ro, w, four, j);
+        bk_st4(bk_ld4(d) + c * wf, d);
       }
     }
-    /* four entries' weights at a time, then two, then one (element-wise: the
-     * same rounding) */
-    for (; j + 3 <= je; j += 4) {
-      const bk_float4 va = bk_ld4(a + j), w = va + t * (bk_ld4(b + j) - va);
-      BK_GLOBAL float* p = d + 4 * (off + j);
-      bk_st8(bk_ld8(p) + c2 * bk_pair8(w, 0, 1), p);
-      bk_st8(bk_ld8(p + 8) + c2 * bk_pair8(w, 2, 3), p + 8);
+    /* four entries' weights at a time, then one (element-wise: the same
+     * rounding) */
+    if (four) {
+      BK_GLOBAL const float *a2 = S2 + ro, *a3 = S3 + ro;
+      for (; j + 3 <= je; j += 4)
+        bk_stamp_acc4(d + 4 * (off + j), c2,
+                      (bk_ld4(a0 + j) * w0 + bk_ld4(a1 + j) * w1) + (bk_ld4(a2 + j) * w2 + bk_ld4(a3 + j) * w3));
+    } else {
+      for (; j + 3 <= je; j += 4) bk_stamp_acc4(d + 4 * (off + j), c2, bk_ld4(a0 + j) * w0 + bk_ld4(a1 + j) * w1);
     }
     if (j + 1 <= je) {
-      const float w0 = a[j] + t * (b[j] - a[j]), w1 = a[j + 1] + t * (b[j + 1] - a[j + 1]);
+      const float v0 = bk_stamp_w1(a0, a1, S2 + ro, S3 + ro, w, four, j);
+      const float v1 = bk_stamp_w1(a0, a1, S2 + ro, S3 + ro, w, four, j + 1);
       BK_GLOBAL float* p = d + 4 * (off + j);
-      bk_st8(bk_ld8(p) + c2 * bk_two8(w0, w1), p);
+      bk_st8(bk_ld8(p) + c2 * bk_two8(v0, v1), p);
       j += 2;
     }
     if (j <= je) {
-      float w = a[j] + t * (b[j] - a[j]);
+      const float v = bk_stamp_w1(a0, a1, S2 + ro, S3 + ro, w, four, j);
       BK_GLOBAL float* p = d + 4 * (off + j);
-      bk_st4(bk_ld4(p) + c * w, p);
+      bk_st4(bk_ld4(p) + c * v, p);
     }
   }
 }
@@ -616,88 +655,134 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* A, BK_GLOBAL const float* Bs, flo
 /* A stamp's cache key: its radius node n, drawn a hair inside its bin
  * (alt), sign neg and squeeze node qkey (below 2^20). */
 BK_FN int bk_stamp_key(int n, int alt, int neg, int qkey) { return ((n * 2 + alt) * 2 + neg) * 1048576 + qkey; }
+BK_FN int bk_stamp_qkey(int iqx, int iqy) { return (iqx + 512) * 1024 + (iqy + 512); }
 
 /* One sprite from stamps (bk_stripe: sprite rows [dy0, dy1], D at row dy0,
  * colour cc not yet normalised).  tag[] holds each cache slot's key (-1:
- * empty); sts the slots; pc the last pair (BK_STAMP_PAIR; its first two -1
- * before the first sprite). */
+ * empty); sts the slots; pc the last simplex (BK_STAMP_PAIR;
+ * bk_stamp_pair_init before the first sprite).
+ *
+ * The sprite's stamp is interpolated linearly over the lattice of nodes
+ * (radius node n, squeeze nodes iqx, iqy: the fractions t, fx, fy of its
+ * place in their cell) on the cell's Kuhn simplex: from the cell's base
+ * node, one step along each axis in the order of falling fraction, the
+ * vertex weights the differences of the sorted fractions.  The squeeze
+ * cells are those of |q| in each quadrant, mirrored into the others, so that
+ * a mirrored frame takes mirrored stamps (the Kuhn simplices are not
+ * symmetric about an axis; Symmetry.MirroredFrameGivesMirroredRender).  The
+ * blend is continuous across cells in all three, so neighbours on either side of a
+ * squeeze cell's edge take the same stamp there (a nearest node showed the
+ * cells' edges in flat fields as curves of up to 0.5%), and it needs only
+ * the vertices of non-zero weight: two without a cat's eye, as the radius
+ * blend alone. */
 BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, float ey, int dy0, int dy1,
                            BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc, int* tag,
                            BK_GLOBAL float* sts, int* pc) {
-  /* the two radius nodes about |R| and the nearest squeeze-vector node; the
-   * keys come from differences and products that are exact or rounded the
-   * same on both paths */
+  /* the node cell about (|R|, q): keys and fractions come from differences
+   * and products that are exact or rounded the same on both paths */
   const float a = bk_fabs(R), sg = R < 0.0f ? -1.0f : 1.0f;
   int n;
-  float t;
+  float u[3];
   if (a < BK_STAMP_RFINE) {
     float f = a * BK_STAMP_IDR_FINE;
     n = (int)bk_floor(f);
-    t = f - (float)n;
+    u[0] = f - (float)n;
   } else {
     float f = (a - BK_STAMP_RFINE) * BK_STAMP_IDR;
     int k = (int)bk_floor(f);
-    t = f - (float)k;
+    u[0] = f - (float)k;
     n = BK_STAMP_NFINE + k;
   }
-  const int iqx = (int)bk_floor((1.0f - s) * ex * BK_STAMP_IDQ + 0.5f);
-  const int iqy = (int)bk_floor((1.0f - s) * ey * BK_STAMP_IDQ + 0.5f);
-  const int qkey = (iqx + 512) * 1024 + (iqy + 512);
+  /* the squeeze cell of |q| in each quadrant, mirrored into the others (a
+   * sprite mirrored across the frame's centre lines takes the mirrored
+   * stamps: the same simplex about the same nodes, which the signs map) */
+  const float gx = (1.0f - s) * ex * BK_STAMP_IDQ, gy = (1.0f - s) * ey * BK_STAMP_IDQ;
+  const int sx = gx < 0.0f ? -1 : 1, sy = gy < 0.0f ? -1 : 1;
+  const float agx = bk_fabs(gx), agy = bk_fabs(gy);
+  const int iqx = (int)bk_floor(agx), iqy = (int)bk_floor(agy);
+  u[1] = agx - (float)iqx;
+  u[2] = agy - (float)iqy;
+  /* the axes in the order of falling fraction (ties keep the axis order),
+   * and the vertices that weigh anything */
+  int o0 = 0, o1 = 1, o2 = 2, tmp;
+  if (u[o1] > u[o0]) { tmp = o0; o0 = o1; o1 = tmp; }
+  if (u[o2] > u[o1]) { tmp = o1; o1 = o2; o2 = tmp; }
+  if (u[o1] > u[o0]) { tmp = o0; o0 = o1; o1 = tmp; }
+  const int nv = u[o2] > 0.0f ? 4 : u[o1] > 0.0f ? 3 : u[o0] > 0.0f ? 2 : 1;
+  float w[BK_STAMP_NV];
+  w[0] = 1.0f - u[o0];
+  w[1] = nv > 1 ? u[o0] - u[o1] : 0.0f;
+  w[2] = nv > 2 ? u[o1] - u[o2] : 0.0f;
+  w[3] = nv > 3 ? u[o2] : 0.0f;
   const int neg = R < 0.0f;
-  /* the lower node's key fixes the pair: the last pair's again, its slots
-   * still hold it (only a sprite's own misses redraw a slot, and the last
-   * sprite's pair is this one) */
-  const int key0 = bk_stamp_key(n, 0, neg, qkey);
-  BK_GLOBAL const float* st[2];
-  int hn;
-  if (pc[0] >= 0 && pc[BK_STAMP_PAIR_KEY] == key0) {
-    st[0] = sts + pc[0] * BK_STAMP_SLOT;
-    st[1] = sts + pc[1] * BK_STAMP_SLOT;
-    hn = pc[BK_STAMP_PAIR_KEY + 1];
-  } else {
+  const int key0 = bk_stamp_key(n, 0, neg, bk_stamp_qkey(sx * iqx, sy * iqy));
+  const int code = (((o0 * 3 + o1) * 8 + nv) * 2 + (sx < 0)) * 2 + (sy < 0);
+  /* the base key and the code fix the simplex: the last one's again, its
+   * slots still hold it (only a sprite's own misses redraw a slot, and the
+   * last sprite's simplex is this one) */
+  if (!(pc[BK_SP_SLOT] >= 0 && pc[BK_SP_KEY] == key0 && pc[BK_SP_CODE] == code)) {
     /* the bin's class: its middle's, which is its lower node's, since the
      * band path's classes (rings, outline points, sub-rows) change only at
      * nodes (Stamps.ClassesChangeOnlyAtNodes) */
     const int bin = bk_stamp_class(bk_stamp_node(n));
-    int sl[2], miss = 0;
-    for (int m = 0; m < 2; ++m) {
-      /* so only the upper node can start another class; then it is drawn in
-       * the bin's class, a hair inside the bin (alt) */
-      float an = bk_stamp_node(n + m);
-      int alt = m == 1 && bk_stamp_class(an) != bin;
-      if (alt) an -= BK_STAMP_NUDGE;
-      int key = bk_stamp_key(n + m, alt, neg, qkey);
-      /* direct-mapped; the two nodes never share a slot (73 and 73 +- 511 are
-       * not multiples of the slot count) */
-      int slot = (int)((unsigned)((n + m) * 73 + alt * 511 + neg * 257 + iqx * 31 + iqy * 17) &
-                       (unsigned)(BK_STAMP_SLOTS - 1));
-      BK_GLOBAL float* S = sts + slot * BK_STAMP_SLOT;
-      if (tag[slot] != key) {
-        float qex, qey;
-        float qs = bk_stamp_squeeze(iqx, iqy, &qex, &qey);
-        bk_stamp_build(L, sg * an, qs, qex, qey, S);
-        tag[slot] = key;
-        miss = 1;
+    /* so only the upper radius node can start another class; then it is
+     * drawn in the bin's class, a hair inside the bin (alt) */
+    float an1 = bk_stamp_node(n + 1);
+    const int alt1 = bk_stamp_class(an1) != bin;
+    if (alt1) an1 -= BK_STAMP_NUDGE;
+    int vn = 0, vx = sx * iqx, vy = sy * iqy, miss = 0, same = 1;
+    for (int k = 0; k < 4; ++k) {
+      if (k > 0) {
+        const int ax = k == 1 ? o0 : k == 2 ? o1 : o2;
+        vn += ax == 0;
+        vx += ax == 1 ? sx : 0;
+        vy += ax == 2 ? sy : 0;
       }
-      st[m] = S;
-      sl[m] = slot;
+      int slot;
+      if (k < nv) {
+        const int alt = vn && alt1;
+        const int key = bk_stamp_key(n + vn, alt, neg, bk_stamp_qkey(vx, vy));
+        /* direct-mapped; a simplex's vertices never share a slot (along its
+         * path the index moves by 73 or 584, +-31 and +-17, and no run of
+         * those steps sums to 0 or to the slot count) */
+        slot = (int)((unsigned)((n + vn) * 73 + alt * 511 + neg * 257 + vx * 31 + vy * 17) &
+                     (unsigned)(BK_STAMP_SLOTS - 1));
+        if (tag[slot] != key) {
+          float qex, qey;
+          const float qs = bk_stamp_squeeze(vx, vy, &qex, &qey);
+          bk_stamp_build(L, sg * (vn ? an1 : bk_stamp_node(n)), qs, qex, qey, sts + slot * BK_STAMP_SLOT);
+          tag[slot] = key;
+          miss = 1;
+        }
+      } else {
+        slot = pc[BK_SP_SLOT + k - 1]; /* the last vertex again, weight 0 */
+      }
+      if (pc[BK_SP_SLOT + k] != slot) same = 0;
+      pc[BK_SP_SLOT + k] = slot;
     }
-    hn = bk_footprint(bk_stamp_node(n + 1));
-    /* the pair's row columns, unless they are the last pair's (a slot's
+    const int hn = bk_footprint(bk_stamp_node(n + 1));
+    /* the simplex's row columns, unless they are the last one's (a slot's
      * content, and with it the nodes and hn, changes only when a sprite misses
-     * it, and then that sprite's pair is the last) */
-    if (miss || pc[0] != sl[0] || pc[1] != sl[1]) {
+     * it, and then that sprite's simplex is the last) */
+    if (miss || !same || pc[BK_SP_H] != hn) {
+      BK_GLOBAL const float* S0 = sts + pc[BK_SP_SLOT] * BK_STAMP_SLOT;
+      BK_GLOBAL const float* S1 = sts + pc[BK_SP_SLOT + 1] * BK_STAMP_SLOT;
+      BK_GLOBAL const float* S2 = sts + pc[BK_SP_SLOT + 2] * BK_STAMP_SLOT;
+      BK_GLOBAL const float* S3 = sts + pc[BK_SP_SLOT + 3] * BK_STAMP_SLOT;
       for (int dy = -hn; dy <= hn; ++dy)
-        bk_stamp_row_cols(st[0], st[1], hn, dy, &pc[2 + 2 * (dy + BK_STAMP_H)], &pc[3 + 2 * (dy + BK_STAMP_H)]);
-      pc[0] = sl[0];
-      pc[1] = sl[1];
+        bk_stamp_row_cols(S0, S1, S2, S3, hn, dy, &pc[BK_SP_COLS + 2 * (dy + BK_STAMP_H)],
+                          &pc[BK_SP_COLS + 1 + 2 * (dy + BK_STAMP_H)]);
     }
-    pc[BK_STAMP_PAIR_KEY] = key0;
-    pc[BK_STAMP_PAIR_KEY + 1] = hn;
+    pc[BK_SP_KEY] = key0;
+    pc[BK_SP_CODE] = code;
+    pc[BK_SP_H] = hn;
   }
+  const int hn = pc[BK_SP_H];
   const int sy0 = dy0 > -hn ? dy0 : -hn, sy1 = dy1 < hn ? dy1 : hn;
   if (sy0 <= sy1)
-    bk_stamp_add(st[0], st[1], t, hn, sy0, sy1, D + (sy0 - dy0) * rstride, rstride, width, cx, cc, pc + 2);
+    bk_stamp_add(sts + pc[BK_SP_SLOT] * BK_STAMP_SLOT, sts + pc[BK_SP_SLOT + 1] * BK_STAMP_SLOT,
+                 sts + pc[BK_SP_SLOT + 2] * BK_STAMP_SLOT, sts + pc[BK_SP_SLOT + 3] * BK_STAMP_SLOT, w, nv, hn, sy0,
+                 sy1, D + (sy0 - dy0) * rstride, rstride, width, cx, cc, pc + BK_SP_COLS);
 }
 
 /* Normalisation of one particle for the path it takes. */
@@ -964,7 +1049,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   /* the stamps' room follows the full stripe's difference rows */
   BK_GLOBAL float* sts = D + nslots * lstride;
   int tag[BK_STAMP_SLOTS], spair[BK_STAMP_PAIR];
-  spair[0] = spair[1] = -1;
+  bk_stamp_pair_init(spair);
   if (stamps)
     for (int i = 0; i < BK_STAMP_SLOTS; ++i) tag[i] = -1;
   if (y0 + sh > height) sh = height - y0;

@@ -418,7 +418,7 @@ StampCase stamp_vs_bands(const std::vector<float>& L, float R, float s, float ex
   float c[4] = {1.f / bk_span_area(L.data(), R, s, -1), 0, 0, 0}, one[4] = {1, 0, 0, 0};
   bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c, 0, -1, 4);
   int pair[BK_STAMP_PAIR];
-  pair[0] = pair[1] = -1;
+  bk_stamp_pair_init(pair);
   bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), slots.data(), pair);
   double d = 0, a = 0, e = 0;
   for (int r = 0; r < rows; ++r) {
@@ -443,8 +443,10 @@ StampCase stamp_vs_bands(const std::vector<float>& L, float R, float s, float ex
 // cat's eye, straight hexagon blades, a round aperture), the radii on and
 // next to the band path's class boundaries (3, 6, 8 px), and sprites cut by
 // the frame's left and right edges.  Measured worst relative L1
-// 0.0075-0.0091, mean 0.0026-0.0027; bound 0.015 worst, 0.006 mean (with
-// the nearer radius node instead of the blend: 0.071-0.075 worst).  Energy:
+// 0.0042-0.0087, mean 0.0009-0.0010; bound 0.012 worst, 0.002 mean (with
+// the nearest squeeze node of a 1/200 grid instead of the interpolation,
+// 0.0075-0.0091 and 0.0026-0.0027; with the nearer radius node instead of
+// the blend, 0.071-0.075 worst).  Energy:
 // the stamped sprite's weights sum to 1 where it lies inside the frame
 // (measured 2.4e-6; bound 1e-5).
 TEST(Stamps, MatchTheBandPathPerSprite) {
@@ -474,8 +476,8 @@ TEST(Stamps, MatchTheBandPathPerSprite) {
     }
     std::printf("%s: stamps vs bands, relative L1 worst %.4f (R %.3f), mean %.4f; |energy - 1| %.1e\n",
                 name == table ? "table_7blade" : name.c_str(), worst, worst_R, sum / n, worst_e);
-    EXPECT_LT(worst, 0.015) << name << " at R " << worst_R;
-    EXPECT_LT(sum / n, 0.006) << name;
+    EXPECT_LT(worst, 0.012) << name << " at R " << worst_R;
+    EXPECT_LT(sum / n, 0.002) << name;
     EXPECT_LT(worst_e, 1e-5) << name;
   }
 }
@@ -531,10 +533,9 @@ TEST(Stamps, ResultDoesNotDependOnTheCache) {
 // Whole frames with stamps against `--no-stamps`: the textured scene (a
 // receding plane through focus, a near block, HDR lights) through the cat's
 // eye lens at full resolution and at the default detail, and point lights of
-// 0.6-7.5 px near the frame's corners.  Measured relative RMS 0.0002
-// (textured) and 0.0010-0.0069 (lights, growing with the radius), energy
-// within 1e-5;
-// bounds 0.002, 0.01 and 1e-4.  Both paths agree with stamps as they do
+// 0.6-7.5 px near the frame's corners.  Measured relative RMS below 0.0001
+// (textured) and 0.0001-0.0032 (lights; 0.0002 and 0.0010-0.0069 with the
+// nearest squeeze node), energy within 1e-5; bounds 0.002, 0.01 and 1e-4.  Both paths agree with stamps as they do
 // without (LevelsOfDetail.CpuAndOpenCLAgreeAndRepeat, CpuVsOpenCL).
 TEST(Stamps, FramesMatchTheBandPath) {
   Camera cam = bt::artist_camera(2.0, 100.0);
@@ -576,41 +577,46 @@ TEST(Stamps, FramesMatchTheBandPath) {
   }
 }
 
-// A flat opaque field through the cat's-eye lens at a constant radius of
-// 6 px (full-resolution sprites, from stamps by default).  A stamp takes
-// the squeeze node nearest its particle's (docs/renderer.md, "Stamps"), so
-// where neighbours fall on either side of a node cell's edge they take
-// different stamps, and the field's alpha departs from the band path's
-// along the cells' edges, as curves.  (The band path's own field is not
-// exactly 1 either where the sprites' shape changes from pixel to pixel, as
-// a scatter's is.)  Measured here: stamps 0.0037 from 1, bands 0.0010, the
-// two 0.0030 apart; on the 1080p frame 0.0052 and 0.0001.  A change that makes
-// the curves stronger fails.
-TEST(Stamps, FlatFieldKeepsItsSqueezeGridFaint) {
+// A flat opaque field through the cat's-eye lens at constant radii of 3-7.5
+// px, far and near (full-resolution sprites, from stamps by default).  The
+// squeeze changes from pixel to pixel; a stamp that took the squeeze node
+// nearest its particle's showed the node cells' edges as curves, where
+// neighbours on either side took different stamps: 0.0030 from the band
+// path here at 6 px, alpha down to 0.9948 at 1080p.  The stamps are now
+// interpolated over the node lattice (docs/renderer.md, "Stamps"), which is
+// continuous across the cells.  (The band path's own field is not exactly 1
+// either where the sprites' shape changes from pixel to pixel, as a
+// scatter's is.)  Measured here, largest |alpha - 1| inside: stamps
+// 0.0007-0.0020, bands 0.0003-0.0013, the two 0.0005-0.0009 apart (at
+// 1080p through the tabulated 7-blade lens, alpha 0.99979-0.99991 from
+// stamps at these radii, 0.9947-0.9951 before).  Bound 0.0015 apart.
+TEST(Stamps, FlatFieldStaysFlat) {
   Camera cam = bt::artist_camera(2.0, 100.0);
   cam.max_radius = 60;
   Lens l = preset("cats-eye");
   const int W = 320, H = 200;
-  bt::Frame f(W, H, (float)bt::depth_for_radius(cam, 6.0, W), 0.5f, 0.5f, 0.5f, 1.f);
-  auto run = [&](bool stamps) {
-    RenderOptions o;
-    o.stamps = stamps;
-    o.path = RenderOptions::Path::Cpu;
-    return render_frame(f.input(), cam, l, o, nullptr);
-  };
-  const auto a = run(true), b = run(false);
-  double da = 0, db = 0, dab = 0;
-  for (int y = 12; y < H - 12; ++y)
-    for (int x = 12; x < W - 12; ++x) {
-      const size_t i = 4 * ((size_t)y * W + x) + 3;
-      da = std::max(da, std::fabs(a[i] - 1.0));
-      db = std::max(db, std::fabs(b[i] - 1.0));
-      dab = std::max(dab, std::fabs((double)a[i] - b[i]));
-    }
-  std::printf("flat field at R 6, largest |alpha - 1| inside: stamps %.5f, bands %.5f; apart %.5f\n", da, db, dab);
-  EXPECT_LT(db, 0.0015);
-  EXPECT_LT(dab, 0.005);
-  EXPECT_GT(dab, 0.5 * db);  // (the stamps' grid shows; if it stops showing, tighten the bound above)
+  for (double R : {3.0, 6.0, 7.5, -5.0}) {
+    bt::Frame f(W, H, (float)bt::depth_for_radius(cam, R, W), 0.5f, 0.5f, 0.5f, 1.f);
+    auto run = [&](bool stamps) {
+      RenderOptions o;
+      o.stamps = stamps;
+      o.path = RenderOptions::Path::Cpu;
+      return render_frame(f.input(), cam, l, o, nullptr);
+    };
+    const auto a = run(true), b = run(false);
+    double da = 0, db = 0, dab = 0;
+    for (int y = 12; y < H - 12; ++y)
+      for (int x = 12; x < W - 12; ++x) {
+        const size_t i = 4 * ((size_t)y * W + x) + 3;
+        da = std::max(da, std::fabs(a[i] - 1.0));
+        db = std::max(db, std::fabs(b[i] - 1.0));
+        dab = std::max(dab, std::fabs((double)a[i] - b[i]));
+      }
+    std::printf("flat field at R %g, largest |alpha - 1| inside: stamps %.5f, bands %.5f; apart %.5f\n", R, da, db,
+                dab);
+    EXPECT_LT(db, 0.002) << "R " << R;
+    EXPECT_LT(dab, 0.0015) << "R " << R;
+  }
 }
 
 // The C++ path's stripes built for AVX2 (render.cpp, stripe_avx2) against
