@@ -571,10 +571,9 @@ BK_FN void bk_stamp_row_cols(BK_GLOBAL const float* S0, BK_GLOBAL const float* S
 #define BK_SP_KEY (BK_STAMP_NV + 2 * BK_STAMP_ROWS)
 #define BK_SP_CODE (BK_SP_KEY + 1)
 #define BK_SP_H (BK_SP_KEY + 2)
-#define BK_STAMP_PAIR (BK_SP_KEY + 3)
-BK_FN void bk_stamp_pair_init(int* pc) {
+#define BK_STAMP_LAST (BK_SP_KEY + 3)
+BK_FN void bk_stamp_last_init(int* pc) {
   for (int k = 0; k < BK_STAMP_NV; ++k) pc[BK_SP_SLOT + k] = -1;
-  pc[BK_SP_H] = -1;
 }
 
 /* Entry j's weight in the blend w0 S0 + w1 S1 (+ w2 S2 + w3 S3 when four),
@@ -594,7 +593,7 @@ BK_FN void bk_stamp_acc4(BK_GLOBAL float* p, bk_float8 c2, bk_float4 wv) {
 /* Adds colour cc times the blend of stamps S0..S3 (weights w; a simplex of
  * nv < 4 vertices repeats its last with weight 0) over sprite rows
  * [dy0, dy1] (D at row dy0, rows rstride apart) about column cx, h the
- * largest footprint, cols the simplex's row columns (BK_STAMP_PAIR, from
+ * largest footprint, cols the simplex's row columns (BK_STAMP_LAST, from
  * BK_SP_COLS).  Entries left of the frame fold into its first column (a
  * clipped span's start), entries right of its last difference entry are
  * dropped, as bk_span_add clips. */
@@ -627,8 +626,8 @@ BK_FN void bk_stamp_add(BK_GLOBAL const float* S0, BK_GLOBAL const float* S1, BK
         bk_st4(bk_ld4(d) + c * wf, d);
       }
     }
-    /* four entries' weights at a time, then one (element-wise: the same
-     * rounding) */
+    /* four entries' weights at a time, then two, then one (element-wise:
+     * the same rounding as bk_stamp_w1) */
     if (four) {
       BK_GLOBAL const float *a2 = S2 + ro, *a3 = S3 + ro;
       for (; j + 3 <= je; j += 4)
@@ -659,22 +658,22 @@ BK_FN int bk_stamp_qkey(int iqx, int iqy) { return (iqx + 512) * 1024 + (iqy + 5
 
 /* One sprite from stamps (bk_stripe: sprite rows [dy0, dy1], D at row dy0,
  * colour cc not yet normalised).  tag[] holds each cache slot's key (-1:
- * empty); sts the slots; pc the last simplex (BK_STAMP_PAIR;
- * bk_stamp_pair_init before the first sprite).
+ * empty); sts the slots; pc the last simplex (BK_STAMP_LAST;
+ * bk_stamp_last_init before the first sprite).
  *
  * The sprite's stamp is interpolated linearly over the lattice of nodes
- * (radius node n, squeeze nodes iqx, iqy: the fractions t, fx, fy of its
- * place in their cell) on the cell's Kuhn simplex: from the cell's base
+ * (radius node n, squeeze nodes iqx, iqy: the fractions u of its place in
+ * their cell) on the cell's Kuhn simplex: from the cell's base
  * node, one step along each axis in the order of falling fraction, the
  * vertex weights the differences of the sorted fractions.  The squeeze
  * cells are those of |q| in each quadrant, mirrored into the others, so that
  * a mirrored frame takes mirrored stamps (the Kuhn simplices are not
- * symmetric about an axis; Symmetry.MirroredFrameGivesMirroredRender).  The
- * blend is continuous across cells in all three, so neighbours on either side of a
- * squeeze cell's edge take the same stamp there (a nearest node showed the
- * cells' edges in flat fields as curves of up to 0.5%), and it needs only
- * the vertices of non-zero weight: two without a cat's eye, as the radius
- * blend alone. */
+ * symmetric about an axis; Symmetry.MirroredFrameGivesMirroredRender).
+ * The blend is continuous across cells in all three, so neighbours on
+ * either side of a squeeze cell's edge take the same stamp there (a nearest
+ * node showed the cells' edges in flat fields as curves of up to 0.5%), and
+ * it needs only the vertices of non-zero weight: two without a cat's eye,
+ * as the radius blend alone. */
 BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, float ey, int dy0, int dy1,
                            BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc, int* tag,
                            BK_GLOBAL float* sts, int* pc) {
@@ -764,7 +763,7 @@ BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, 
     /* the simplex's row columns, unless they are the last one's (a slot's
      * content, and with it the nodes and hn, changes only when a sprite misses
      * it, and then that sprite's simplex is the last) */
-    if (miss || !same || pc[BK_SP_H] != hn) {
+    if (miss || !same) {
       BK_GLOBAL const float* S0 = sts + pc[BK_SP_SLOT] * BK_STAMP_SLOT;
       BK_GLOBAL const float* S1 = sts + pc[BK_SP_SLOT + 1] * BK_STAMP_SLOT;
       BK_GLOBAL const float* S2 = sts + pc[BK_SP_SLOT + 2] * BK_STAMP_SLOT;
@@ -1048,8 +1047,8 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
   const int lstride = sh * rstride;
   /* the stamps' room follows the full stripe's difference rows */
   BK_GLOBAL float* sts = D + nslots * lstride;
-  int tag[BK_STAMP_SLOTS], spair[BK_STAMP_PAIR];
-  bk_stamp_pair_init(spair);
+  int tag[BK_STAMP_SLOTS], slast[BK_STAMP_LAST];
+  bk_stamp_last_init(slast);
   if (stamps)
     for (int i = 0; i < BK_STAMP_SLOTS; ++i) tag[i] = -1;
   if (y0 + sh > height) sh = height - y0;
@@ -1099,7 +1098,7 @@ BK_FN void bk_stripe(BK_CONST const float* L, BK_GLOBAL const float* col, BK_GLO
       }
       float s = geo[4 * p + 1], ex = geo[4 * p + 2], ey = geo[4 * p + 3];
       if (stamps && bk_stamped(R, span_radius)) {
-        bk_stamp_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, cx, c, tag, sts, spair);
+        bk_stamp_sprite(L, R, s, ex, ey, dy0, dy1, Dl, rstride, width, cx, c, tag, sts, slast);
         continue;
       }
       if (bk_fabs(R) >= span_radius) {

@@ -417,9 +417,9 @@ StampCase stamp_vs_bands(const std::vector<float>& L, float R, float s, float ex
   std::vector<float> A((size_t)rows * rs, 0.f), B((size_t)rows * rs, 0.f);
   float c[4] = {1.f / bk_span_area(L.data(), R, s, -1), 0, 0, 0}, one[4] = {1, 0, 0, 0};
   bk_span_sprite(L.data(), R, s, ex, ey, -h, h, A.data(), rs, W, (float)cx, 0.f, c, 0, -1, 4);
-  int pair[BK_STAMP_PAIR];
-  bk_stamp_pair_init(pair);
-  bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), slots.data(), pair);
+  int last[BK_STAMP_LAST];
+  bk_stamp_last_init(last);
+  bk_stamp_sprite(L.data(), R, s, ex, ey, -h, h, B.data(), rs, W, cx, one, tag.data(), slots.data(), last);
   double d = 0, a = 0, e = 0;
   for (int r = 0; r < rows; ++r) {
     double pa = 0, pb = 0;
