@@ -178,6 +178,7 @@ TEST(BadInput, InvalidLensAndCamera) {
   expect_fails("render " + p + kCam + " --blades 2", "blades = 2: must be 0 (circle) or 3..16");
   expect_fails("render " + p + kCam + " --bogus", "unknown option --bogus", 2);
   expect_fails("render " + p + kCam + " --detail 1", "--detail must be 0 (off) or >= 2 px", 2);
+  expect_fails("render " + p + kCam + " --layer-plan depth", "--layer-plan must be edges or radius, not depth", 2);
   expect_fails("render " + p + kCam + " --units furlong", "--units = \"furlong\": must be m, cm or mm");
 }
 

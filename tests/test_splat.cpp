@@ -545,6 +545,8 @@ bt::Frame receding_plane(const Camera& cam, int w, int h) {
     }
   return f;
 }
+// (the radius rule's plan, every boundary: the default edge-driven plan
+// makes the plane one layer, Layers.EdgePlanLeavesAContinuousSurfaceWhole)
 SeamError seam_error(bool soft, bool opencl = false) {
   const int w = 240, h = 200;
   Camera cam = bt::artist_camera();
@@ -553,6 +555,7 @@ SeamError seam_error(bool soft, bool opencl = false) {
   RenderOptions o;
   o.path = opencl ? RenderOptions::Path::OpenCL : RenderOptions::Path::Cpu;
   o.soft_layers = soft;
+  o.edge_layers = false;
   RenderStats st;
   SeamError e;
   e.img = render_frame(f.input(), cam, Lens(), o, &st);
@@ -584,9 +587,10 @@ SeamError seam_error(bool soft, bool opencl = false) {
 }
 }  // namespace
 
-// Measured (CPU): seam-band RMSE 0.01858 hard, 0.01427 soft (0.77x); mean
-// signed error in the band (the seams are dark) -0.00434 hard, -0.00036 soft;
-// elsewhere 0.00553 / 0.00550 (the fill's blurred colour, the same both ways).
+// Measured (CPU, the radius rule's 13 layers): seam-band RMSE 0.01855 hard,
+// 0.01414 soft (0.76x); mean signed error in the band (the seams are dark)
+// -0.00425 hard, -0.00021 soft; elsewhere 0.00549 / 0.00542 (the fill's
+// blurred colour, about the same both ways).
 TEST(Layers, SoftEdgesRemoveSeamsOnARecedingPlane) {
   SeamError hard = seam_error(false), soft = seam_error(true);
   std::printf("receding plane, %d layers: seam band RMSE %.5f hard, %.5f soft (%ld shares; ratio %.3f); "
@@ -608,6 +612,7 @@ TEST(Layers, SoftEdgesRemoveSeamsOnARecedingPlane) {
     RenderOptions o;
     o.path = RenderOptions::Path::Cpu;
     o.soft_layers = true;
+    o.edge_layers = false;
     RenderStats a, b;
     render_frame(f.input(), cam, Lens(), o, &a);
     int yb = (int)std::lround((36.0 - 12.1) / 54.0 * h - 0.5);  // the boundary near R = 12.1 px
@@ -626,6 +631,69 @@ TEST(Layers, SoftEdgesRemoveSeamsOnARecedingPlane) {
   // and is deterministic run to run
   SeamError again = seam_error(true);
   EXPECT_EQ(0, std::memcmp(again.img.data(), soft.img.data(), soft.img.size() * sizeof(float)));
+}
+
+// The edge-driven layer plan (the default; render.h, plan_layers): of the
+// radius rule's boundaries only those a depth edge needs.  The receding plane
+// above has no depth edge, so it is one layer: the plain sum, which the seam
+// test takes as the right image, to the bit, where the rule's 13 layers leave
+// dark seams.  A sharp square over a blurred background keeps its two layers.
+TEST(Layers, EdgePlanLeavesAContinuousSurfaceWhole) {
+  std::vector<unsigned char> valid(1000, 1);
+  std::vector<float> R(1000);
+  for (int i = 0; i < 1000; ++i) R[i] = -40.0f + 100.0f * i / 1000;  // a continuous ramp
+  const int fine = plan_layers(R, valid, 16).count();
+  EXPECT_GT(fine, 6);
+  std::vector<float> none;
+  EXPECT_EQ(plan_layers(R, valid, 16, 1, &none).count(), 1);
+  // one edge between -20 and 30 px: one boundary, the two radii apart
+  std::vector<float> one = {30.0f, -20.0f};
+  LayerPlan p1 = plan_layers(R, valid, 16, 1, &one);
+  ASSERT_EQ(p1.count(), 2);
+  EXPECT_NE(p1.layer_of(-20.0f), p1.layer_of(30.0f));
+  // the boundary is one of the rule's, the far end's: just in front of 30 px
+  LayerPlan rule = plan_layers(R, valid, 64);  // (no neighbours merged)
+  EXPECT_EQ(p1.upper[0], rule.upper[rule.layer_of(30.0f) - 1]);
+  // edges (-20, 5) and (0.5, 30): one boundary cuts both where it can
+  // (greedily at the far end of the nearer pair), one more where it cannot
+  std::vector<float> two = {-20.0f, 5.0f, 0.5f, 30.0f};
+  LayerPlan p2 = plan_layers(R, valid, 16, 1, &two);
+  ASSERT_EQ(p2.count(), 2);
+  EXPECT_NE(p2.layer_of(-20.0f), p2.layer_of(5.0f));
+  EXPECT_NE(p2.layer_of(0.5f), p2.layer_of(30.0f));
+  std::vector<float> apart = {-20.0f, -10.0f, 10.0f, 30.0f};
+  LayerPlan p3 = plan_layers(R, valid, 16, 1, &apart);
+  ASSERT_EQ(p3.count(), 3);
+  EXPECT_EQ(p3.layer_of(-10.0f), p3.layer_of(10.0f));
+  // radii in one layer of the rule cannot be parted: no boundary for them
+  std::vector<float> inner = {40.0f, 42.0f};
+  EXPECT_EQ(plan_layers(R, valid, 16, 1, &inner).count(), 1);
+  // --layers 1 stays one layer whatever the edges
+  EXPECT_EQ(plan_layers(R, valid, 1, 1, &apart).count(), 1);
+
+  // the receding plane (the seam test's): one layer, the plain sum exactly
+  const int w = 240, h = 200;
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 64;
+  bt::Frame f = receding_plane(cam, w, h);
+  RenderOptions o;
+  o.path = RenderOptions::Path::Cpu;
+  RenderStats st, rst;
+  auto img = render_frame(f.input(), cam, Lens(), o, &st);
+  o.edge_layers = false;
+  auto ruled = render_frame(f.input(), cam, Lens(), o, &rst);
+  o.max_layers = 1;
+  auto sum = render_frame(f.input(), cam, Lens(), o);
+  EXPECT_EQ(st.layers, 1);
+  EXPECT_EQ(st.hidden, 0);
+  EXPECT_GE(rst.layers, 10);
+  ASSERT_EQ(img.size(), sum.size());
+  EXPECT_EQ(0, std::memcmp(img.data(), sum.data(), img.size() * sizeof(float)));
+  double e2 = 0;
+  for (size_t k = 0; k < img.size(); ++k) e2 += (ruled[k] - sum[k]) * (double)(ruled[k] - sum[k]);
+  std::printf("receding plane: %d layers (edge plan), %d (radius rule), the rule's RMS difference to the plain "
+              "sum %.5f\n", st.layers, rst.layers, std::sqrt(e2 / img.size()));
+  EXPECT_GT(std::sqrt(e2 / img.size()), 0.002);  // the seams (and fill) the edge plan leaves out
 }
 
 // The blend zones adapt to the layer plan: a quarter of the narrower of the

@@ -73,6 +73,9 @@ class FrameRenderer {
     opt.threads = args.integer("--threads", 0);
     opt.max_layers = args.integer("--layers", 16);
     if (opt.max_layers < 1 || opt.max_layers > 16) throw UsageError("--layers must be in 1..16");
+    const std::string plan = args.get("--layer-plan", "edges");
+    if (plan != "edges" && plan != "radius") throw UsageError("--layer-plan must be edges or radius, not " + plan);
+    opt.edge_layers = plan == "edges";
     opt.exact = args.has("--exact");
     opt.stamps = !args.has("--no-stamps");
     opt.fill_hidden = !args.has("--no-fill");
@@ -623,6 +626,7 @@ int cmd_render(int argc, char** argv) {
       {"--device", "", "NAME", "OpenCL device (substring of platform/device name)"},
       {"--threads", "", "N", "CPU path threads (default: all cores)"},
       {"--layers", "", "N", "most depth layers (default 16; 1 = a plain sum, no occlusion)"},
+      {"--layer-plan", "", "edges|radius", "edges: a layer boundary only where a depth edge needs one (default); radius: every boundary of the radius rule"},
       {"--exact", "", "", "evaluate every sprite pixel by pixel (O(R^2); the reference for the span path)"},
       {"--no-fill", "", "", "do not fill the background hidden behind nearer layers"},
       {"--soft-layers", "", "", "blend particles near a boundary of continuous depth into both layers (closes the layers' seams on a continuous surface; docs/renderer.md)"},

@@ -229,7 +229,7 @@ void LayerPlan::layers_of(const float* R, size_t n, unsigned char* out) const {
 }
 
 LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned char>& valid, int max_layers,
-                      int threads) {
+                      int threads, const std::vector<float>* edges) {
   LayerPlan plan;
   if (max_layers <= 1) {
     plan.upper = {INFINITY};
@@ -277,6 +277,32 @@ LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned ch
     iv.push_back({a, end});
     long nbi = (long)std::ceil((end - lo) / bin);
     b = std::max(b + 1, nbi);
+  }
+  // only the boundaries a depth edge needs (render.h): each edge's two radii
+  // in different layers, with the fewest boundaries (the pairs' layer
+  // intervals stabbed greedily, by their far ends)
+  if (edges && iv.size() > 1) {
+    const int k = (int)iv.size();
+    std::vector<float> up(k);
+    for (int q = 0; q < k; ++q) up[q] = q + 1 < k ? iv[q + 1].first : INFINITY;
+    auto fine_of = [&](float r) { return (int)(std::upper_bound(up.begin(), up.end() - 1, r) - up.begin()); };
+    std::vector<unsigned char> need((size_t)k * k, 0);  // need[far * k + near]
+    for (size_t e = 0; e + 1 < edges->size(); e += 2) {
+      int a = fine_of((*edges)[e]), b = fine_of((*edges)[e + 1]);
+      if (a > b) std::swap(a, b);
+      if (a < b) need[(size_t)b * k + a] = 1;
+    }
+    std::vector<unsigned char> cut(k, 0);  // cut[m]: a boundary between fine layers m - 1 and m
+    int last = -1;
+    for (int b = 1; b < k; ++b)
+      for (int a = b - 1; a >= 0; --a)
+        if (need[(size_t)b * k + a] && last <= a) { cut[b] = 1; last = b; }
+    std::vector<std::pair<float, float>> kept;
+    for (int q = 0; q < k; ++q) {
+      if (q == 0 || cut[q]) kept.push_back(iv[q]);
+      else kept.back().second = iv[q].second;
+    }
+    iv.swap(kept);
   }
   // too many: merge the neighbours whose union is narrowest
   while ((int)iv.size() > max_layers) {
@@ -480,22 +506,30 @@ bool calm_row(const std::vector<float>& R, int w, int h, int y, float g, unsigne
   return all != 0;
 }
 
-// Whether any pixel sits at a depth edge (edge_jump above kEdgeGap): a frame
-// without one needs no edge analysis.  (Until 8dea2a1 a frame of valid
-// pixels took a test of its own, no neighbour step above kEdgeGap / 2, the
-// same argument as calm_row's; it could say yes where edge_jump found no
-// edge, and the analysis then ran for nothing.)
-bool any_depth_edge(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
-                    int threads) {
-  std::vector<unsigned char> row(h, 0);
+// The depth edges' radius pairs (render.h, plan_layers): for each pixel at a
+// depth edge (edge_jump above kEdgeGap), the smallest and largest radius of
+// its 3x3 neighbourhood, the two surfaces either side (a ghost between them
+// included), row by row into `pairs`.  None: the frame needs no edge
+// analysis.  (Until 8dea2a1 a frame of valid pixels took a test of its own,
+// no neighbour step above kEdgeGap / 2, the same argument as calm_row's; it
+// could say yes where edge_jump found no edge, and the analysis then ran for
+// nothing.)
+void depth_edge_pairs(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
+                      int threads, std::vector<float>& pairs) {
+  std::vector<std::vector<float>> row(h);
   std::vector<std::vector<unsigned char>> calm_w(threads, std::vector<unsigned char>(w));
   parallel_for(h, threads, [&](int y, int worker) {
     unsigned char* calm = calm_w[worker].data();
     if (calm_row(R, w, h, y, kCalmStep, calm)) return;  // no edge in this row
-    for (int x = 0; x < w && !row[y]; ++x)
-      if (valid[(size_t)y * w + x] && !calm[x] && edge_jump(R, valid, w, h, x, y) > kEdgeGap) row[y] = 1;
+    for (int x = 0; x < w; ++x)
+      if (valid[(size_t)y * w + x] && !calm[x] && edge_jump(R, valid, w, h, x, y) > kEdgeGap) {
+        float lo, hi;
+        radius_range(R, valid, w, h, x, y, &lo, &hi);
+        row[y].insert(row[y].end(), {lo, hi});
+      }
   });
-  return std::find(row.begin(), row.end(), 1) != row.end();
+  pairs.clear();
+  for (const auto& r : row) pairs.insert(pairs.end(), r.begin(), r.end());
 }
 
 long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vector<unsigned char>& valid, int w,
@@ -1022,7 +1056,8 @@ struct LevelRule {
 };
 
 Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, const LevelRule& lr, int max_layers,
-                  int threads, bool fill_hidden, bool snap_edges, bool soft_layers, RenderStats& st) {
+                  int threads, bool fill_hidden, bool snap_edges, bool soft_layers, bool edge_layers,
+                  RenderStats& st) {
   Particles P;
   P.w = in.width;
   P.h = in.height;
@@ -1088,7 +1123,9 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   const float* guide = in.guide ? in.guide : rgba;
   EdgeSplit es;
   std::vector<float> gprim;  // the guide's own near parts, when it is another colour set
-  if (snap_edges && any_depth_edge(R, valid, P.w, P.h, threads)) {
+  std::vector<float> edges;  // the depth edges' radius pairs, for the layer plan
+  depth_edge_pairs(R, valid, P.w, P.h, threads, edges);
+  if (snap_edges && !edges.empty()) {
     st.snapped = snap_edge_depths(guide, R, valid, P.w, P.h, threads, es);
     if (in.guide) {
       // the same split, as per-channel fractions of the guide, applied to this colour set
@@ -1137,8 +1174,11 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
     for (size_t i = 0; i < es.on.size(); ++i)
       if (es.on[i]) { Rall.push_back(es.secR[i]); vall.push_back(1); }
   }
+  // a split pixel's two parts, and a deep pixel's two surfaces, are an edge too
+  for (size_t i = 0; i < es.on.size(); ++i)
+    if (es.on[i]) edges.insert(edges.end(), {R[i], es.secR[i]});
   LayerPlan plan = plan_layers(Rall.empty() ? R : Rall, Rall.empty() ? valid : vall,
-                               std::min(max_layers, BK_MAX_LAYERS), threads);
+                               std::min(max_layers, BK_MAX_LAYERS), threads, edge_layers ? &edges : nullptr);
   if (!soft_layers) plan.zone.assign(plan.zone.size(), 0.f);  // every boundary hard
   P.nlayers = plan.count();
   st.layers = P.nlayers;
@@ -2081,7 +2121,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   const float detail = opt.exact ? 0.f : opt.detail;
   const LevelRule lr(detail, in.width, in.height);
   Particles P = prepare(in, cam, lens, lr, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
-                        opt.snap_edges, opt.soft_layers, st);
+                        opt.snap_edges, opt.soft_layers, opt.edge_layers, st);
   P.span_radius = opt.exact ? INFINITY : std::max(opt.span_radius, 0.5f);
   P.stamps = opt.stamps && !opt.exact;
   // a colour layer guided by the beauty (in.guide) merges and keeps
@@ -2112,7 +2152,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
         gi.guide = nullptr;
         RenderStats gst;
         Particles G = prepare(gi, cam, lens, lr, opt.max_layers, thread_count(opt.threads), opt.fill_hidden,
-                              opt.snap_edges, opt.soft_layers, gst);
+                              opt.snap_edges, opt.soft_layers, opt.edge_layers, gst);
         if (cache)
           cache->col.assign(G.col.begin(), G.col.end());
         else

@@ -40,8 +40,17 @@ struct LayerPlan {
   int zone_of(float R, int own, float* wfront) const;
 };
 // (threads: how many the histogram may use; the plan does not depend on it)
+// Edge-driven plan (`edges` given, the default render's): of the rule's
+// boundaries only those that some depth edge needs are kept.  `edges` holds
+// pairs of signed radii (the two sides of a depth edge, in either order); a
+// pair whose radii fall in different layers of the rule must stay in
+// different layers, and the fewest boundaries that keep every such pair apart
+// are kept (greedily, each at the far end of the first pair not yet cut).  A
+// surface of continuous depth, however steep, makes no pair: it stays in one
+// layer, where the plain sum of its sprites is the right image (nothing on it
+// occludes anything) and no layer seam crosses it.
 LayerPlan plan_layers(const std::vector<float>& signed_radius, const std::vector<unsigned char>& valid,
-                      int max_layers, int threads = 1);
+                      int max_layers, int threads = 1, const std::vector<float>* edges = nullptr);
 
 struct RenderOptions {
   enum class Path { Auto, Cpu, OpenCL };
@@ -49,6 +58,10 @@ struct RenderOptions {
   std::string device;           // OpenCL device hint (substring)
   int threads = 0;              // CPU path threads; 0 = hardware concurrency
   int max_layers = 16;          // 1 = a single layer (plain sum, no occlusion)
+  // The layer plan (plan_layers): true keeps only the boundaries that a depth
+  // edge needs (`--layer-plan edges`, the default); false every boundary of
+  // the radius rule (`--layer-plan radius`).
+  bool edge_layers = true;
   // Sprites of at least this radius (px) take the span path (polygon outline,
   // ring staircase, O(R) per sprite); smaller ones, and all with `exact`, are
   // evaluated pixel by pixel (O(R^2)).
