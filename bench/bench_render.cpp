@@ -5,7 +5,7 @@
 //   bench_render [--width 1920] [--height 1080] [--radii 8,16,32,64]
 //                [--paths opencl,cpu] [--modes fast,bands,span,exact] [--detail 8]
 //                [--reps 3] [--csv bench_render.csv] [--lens vintage|LENS.json]
-//                [--frame ramp|constant|PASS.exr] [--layers 16]
+//                [--frame ramp|constant|PASS.exr] [--layers 16] [--layer-plan edges|radius]
 //
 // Modes: fast = the CLI default (levels of detail at --detail PX, stamps for
 // the full-resolution sprites below 8 px), bands = levels of detail with every
@@ -151,7 +151,7 @@ void set_peak(Result& r) {
 }
 
 Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, int reps, float detail, bool exact,
-                  bool stamps, int layers) {
+                  bool stamps, int layers, bool edge_layers) {
   Result r;
   Camera cam;
   cam.mode = Camera::Mode::Artist;
@@ -169,6 +169,7 @@ Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, in
   o.exact = exact;
   o.stamps = stamps;
   o.max_layers = layers;
+  o.edge_layers = edge_layers;
   try {
     std::vector<double> ms;
     RenderStats st;
@@ -289,6 +290,7 @@ bool in_child(F&& fn, Result* r) {
 int main(int argc, char** argv) {
   bokeh::retain_frame_memory();  // as the CLI does: repeated frames reuse their buffers
   int w = 1920, h = 1080, reps = 3, layers = 16;
+  std::string plan = "edges";
   std::string radii = "8,16,32,64", paths = "opencl,cpu", csv = "bench_render.csv", lens_name = "vintage";
   std::string frame = "ramp", modes = "fast,span";
   float detail = bokeh::RenderOptions{}.detail;
@@ -309,9 +311,16 @@ int main(int argc, char** argv) {
     else if (a == "--frame") frame = next();
     else if (a == "--detail") detail = std::stof(next());
     else if (a == "--layers") layers = std::stoi(next());
+    else if (a == "--layer-plan") {
+      plan = next();
+      if (plan != "edges" && plan != "radius") {
+        std::fprintf(stderr, "--layer-plan must be edges or radius, not %s\n", plan.c_str());
+        return 2;
+      }
+    }
     else {
       std::fprintf(stderr, "usage: bench_render [--width W] [--height H] [--radii 8,16] [--paths opencl,cpu] "
-                           "[--modes fast,bands,span,exact] [--detail PX] [--layers N] [--reps N] [--csv F] [--lens PRESET] "
+                           "[--modes fast,bands,span,exact] [--detail PX] [--layers N] [--layer-plan edges|radius] [--reps N] [--csv F] [--lens PRESET] "
                            "[--frame ramp|constant|PASS.exr]\n");
       return 2;
     }
@@ -340,8 +349,8 @@ int main(int argc, char** argv) {
   char host[256] = {0};
   gethostname(host, sizeof host - 1);
   const std::string cpu = cpu_model();
-  std::printf("bench_render: %dx%d, %s frame, lens %s, layers <= %d, detail %g px (fast), %d reps (median)\n", w, h,
-              frame.c_str(), lens_name.c_str(), layers, detail, reps);
+  std::printf("bench_render: %dx%d, %s frame, lens %s, layers <= %d (plan: %s), detail %g px (fast), %d reps (median)\n",
+              w, h, frame.c_str(), lens_name.c_str(), layers, plan.c_str(), detail, reps);
   std::printf("machine: %s, %ld cores, host %s\n", cpu.c_str(), sysconf(_SC_NPROCESSORS_ONLN), host);
   std::printf("%-7s %-6s %5s %10s %10s %10s %8s %8s %6s %8s %8s %8s %7s  %s\n", "path", "mode", "R_max", "median_ms",
               "min_ms", "max_ms", "Mpix/s", "peak_MB", "layers", "prep_ms", "norm_ms", "splat_ms", "x_floor", "device");
@@ -370,7 +379,7 @@ int main(int argc, char** argv) {
         bool ok = in_child(
             [&] {
               Frame f = frame_for(rmax);
-              return run_config(f, lens, rmax, ocl, reps, d, m == "exact", m == "fast", layers);
+              return run_config(f, lens, rmax, ocl, reps, d, m == "exact", m == "fast", layers, plan == "edges");
             },
             &r);
         if (!ok) {
