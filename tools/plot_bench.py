@@ -5,8 +5,9 @@ that ../shared/docs/platform.md measured on this machine for a plain disc.
 
     tools/plot_bench.py OUT.png CONSTANT.csv RAMP.csv [MORE_RAMP.csv ...]
 
-MORE_RAMP.csv: further runs of the ramp frame (another --detail, say), drawn
-thin on its panel for comparison.
+MORE_RAMP.csv: further runs of the ramp frame (another --detail, say; a name
+holding "radiusplan" is labelled --layer-plan radius), drawn thin on its panel
+for comparison.
 """
 import csv
 import sys
@@ -47,13 +48,14 @@ def panel(ax, rows, title, reference, extra=()):
                                     else f" (--detail {detail_of(rows, path, mode)} --no-stamps)" if mode == "bands"
                                     else " (--detail 0 --no-stamps)" if mode == "span" else "")
         ax.plot([p[0] for p in pts], [p[1] for p in pts], ls, color=col, marker="o", label=label)
-    for more, mk in zip(extra, ("x", "+", "1", "2")):
+    for (tag, more), mk in zip(extra, ("x", "+", "1", "2")):
         for path, col in (("opencl", "C0"), ("cpu", "C1")):
             pts = sorted((float(r["r_max"]), float(r["median_ms"])) for r in more
                          if r["path"] == path and r["mode"] == "fast")
             if pts:
+                setting = tag or f"--detail {detail_of(more, path, 'fast')}"
                 ax.plot([p[0] for p in pts], [p[1] for p in pts], "-", lw=0.8, alpha=0.6, color=col, marker=mk,
-                        label=f"{path} fast --detail {detail_of(more, path, 'fast')}")
+                        label=f"{path} fast {setting}")
     for path, col in (("opencl", "C0"), ("cpu", "C1")):
         fl = [float(r["median_ms"]) for r in rows if r["path"] == path and r["mode"] == "floor"]
         if fl:
@@ -77,7 +79,8 @@ def panel(ax, rows, title, reference, extra=()):
 def main():
     out, const_csv, ramp_csv = sys.argv[1:4]
     c, r = load(const_csv), load(ramp_csv)
-    extra = [load(p) for p in sys.argv[4:]]
+    # an extra run's setting: --detail from its rows, or the layer plan from its name
+    extra = [("--layer-plan radius" if "radiusplan" in p else "", load(p)) for p in sys.argv[4:]]
     cpu = c[0]["cpu"] if c else ""
     fig, axes = plt.subplots(1, 2, figsize=(18, 5))
     panel(axes[0], c, "every pixel blurred by R, round aperture, flat profile", True)

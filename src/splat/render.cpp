@@ -1123,8 +1123,8 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   const float* guide = in.guide ? in.guide : rgba;
   EdgeSplit es;
   std::vector<float> gprim;  // the guide's own near parts, when it is another colour set
-  std::vector<float> edges;  // the depth edges' radius pairs, for the layer plan
-  depth_edge_pairs(R, valid, P.w, P.h, threads, edges);
+  std::vector<float> edges;  // the depth edges' radius pairs, for the layer plan and the splits
+  if (snap_edges || edge_layers) depth_edge_pairs(R, valid, P.w, P.h, threads, edges);
   if (snap_edges && !edges.empty()) {
     st.snapped = snap_edge_depths(guide, R, valid, P.w, P.h, threads, es);
     if (in.guide) {
