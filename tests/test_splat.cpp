@@ -545,12 +545,18 @@ bt::Frame receding_plane(const Camera& cam, int w, int h) {
     }
   return f;
 }
+// its size and camera (blur up to 64 px)
+constexpr int kPlaneW = 240, kPlaneH = 200;
+Camera plane_camera() {
+  Camera cam = bt::artist_camera();
+  cam.max_radius = 64;
+  return cam;
+}
 // (the radius rule's plan, every boundary: the default edge-driven plan
 // makes the plane one layer, Layers.EdgePlanLeavesAContinuousSurfaceWhole)
 SeamError seam_error(bool soft, bool opencl = false) {
-  const int w = 240, h = 200;
-  Camera cam = bt::artist_camera();
-  cam.max_radius = 64;
+  const int w = kPlaneW, h = kPlaneH;
+  const Camera cam = plane_camera();
   bt::Frame f = receding_plane(cam, w, h);
   RenderOptions o;
   o.path = opencl ? RenderOptions::Path::OpenCL : RenderOptions::Path::Cpu;
@@ -605,9 +611,8 @@ TEST(Layers, SoftEdgesRemoveSeamsOnARecedingPlane) {
   // a highlight in a zone is an object, not the continuing surface: it stays
   // in its own layer (one share fewer, nothing else changes)
   {
-    const int w = 240, h = 200;
-    Camera cam = bt::artist_camera();
-    cam.max_radius = 64;
+    const int w = kPlaneW, h = kPlaneH;
+    const Camera cam = plane_camera();
     bt::Frame f = receding_plane(cam, w, h);
     RenderOptions o;
     o.path = RenderOptions::Path::Cpu;
@@ -672,9 +677,8 @@ TEST(Layers, EdgePlanLeavesAContinuousSurfaceWhole) {
   EXPECT_EQ(plan_layers(R, valid, 1, 1, &apart).count(), 1);
 
   // the receding plane (the seam test's): one layer, the plain sum exactly
-  const int w = 240, h = 200;
-  Camera cam = bt::artist_camera();
-  cam.max_radius = 64;
+  const int w = kPlaneW, h = kPlaneH;
+  const Camera cam = plane_camera();
   bt::Frame f = receding_plane(cam, w, h);
   RenderOptions o;
   o.path = RenderOptions::Path::Cpu;
