@@ -2,6 +2,7 @@
 // near/far mirroring, CPU against OpenCL, determinism, occlusion halo.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -698,6 +699,25 @@ TEST(Layers, EdgePlanLeavesAContinuousSurfaceWhole) {
   std::printf("receding plane: %d layers (edge plan), %d (radius rule), the rule's RMS difference to the plain "
               "sum %.5f\n", st.layers, rst.layers, std::sqrt(e2 / img.size()));
   EXPECT_GT(std::sqrt(e2 / img.size()), 0.002);  // the seams (and fill) the edge plan leaves out
+
+  // a depth step filtered over 24 px (R 0 -> 12 px at 0.5 px per px): no
+  // full-resolution edge (every step is calm, under kEdgeGap / 2), but the
+  // 4 x 4 block means show the step, so the two planes still get two layers
+  bt::Frame step(120, 80, 1.0f);
+  for (int y = 0; y < 80; ++y)
+    for (int x = 0; x < 120; ++x) {
+      const double r = std::clamp(0.5 * (x - 48.0), 0.0, 12.0);
+      step.set(x, y, 0.5f, 0.5f, 0.5f, (float)bt::depth_for_radius(cam, r, 120));
+    }
+  RenderOptions so;
+  so.path = RenderOptions::Path::Cpu;
+  RenderStats sst;
+  render_frame(step.input(), cam, Lens(), so, &sst);
+  EXPECT_EQ(sst.snapped, 0);
+  EXPECT_GE(sst.layers, 2);  // (measured: 3, a boundary for each bend of the step)
+  int between = 0;  // boundaries that part the two planes
+  for (float u : sst.layer_upper) between += u > 0.0f && u <= 12.0f;
+  EXPECT_GE(between, 1);
 }
 
 // The blend zones adapt to the layer plan: a quarter of the narrower of the

@@ -515,21 +515,69 @@ bool calm_row(const std::vector<float>& R, int w, int h, int y, float g, unsigne
 // could say yes where edge_jump found no edge, and the analysis then ran for
 // nothing.)
 void depth_edge_pairs(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
-                      int threads, std::vector<float>& pairs) {
+                      int threads, std::vector<float>& pairs, const unsigned char* skip = nullptr,
+                      std::vector<std::vector<int>>* where = nullptr) {
   std::vector<std::vector<float>> row(h);
+  if (where) where->assign(h, {});
   std::vector<std::vector<unsigned char>> calm_w(threads, std::vector<unsigned char>(w));
   parallel_for(h, threads, [&](int y, int worker) {
     unsigned char* calm = calm_w[worker].data();
     if (calm_row(R, w, h, y, kCalmStep, calm)) return;  // no edge in this row
-    for (int x = 0; x < w; ++x)
-      if (valid[(size_t)y * w + x] && !calm[x] && edge_jump(R, valid, w, h, x, y) > kEdgeGap) {
+    for (int x = 0; x < w; ++x) {
+      const size_t i = (size_t)y * w + x;
+      if (valid[i] && !calm[x] && !(skip && skip[i]) && edge_jump(R, valid, w, h, x, y) > kEdgeGap) {
         float lo, hi;
         radius_range(R, valid, w, h, x, y, &lo, &hi);
         row[y].insert(row[y].end(), {lo, hi});
+        if (where) (*where)[y].push_back(x);
       }
+    }
   });
   pairs.clear();
   for (const auto& r : row) pairs.insert(pairs.end(), r.begin(), r.end());
+}
+
+// The layer plan's pairs of depth steps filtered over a few pixels (an
+// antialiased or resized depth pass): the full-resolution test reads such a
+// step as a steep surface (the slope term cancels it), so the same test runs
+// again on the frame's 4 x 4 block means of the radius, where the step is
+// sharp again; its pairs join the plan's, never the splits' (a split needs a
+// pixel's own two surfaces).  Blocks next to an edge the full-resolution test
+// found (`where`, its pixels per row) are left out: a block holding a sharp
+// edge averages its two surfaces into a radius between them, and its pairs
+// with either side would part radii of one surface.  A plane stays a plane
+// (the means are linear in x and y where R is); a curved surface makes a pair
+// where its radius bends by more than kEdgeGap / 6 px per block squared, which
+// only adds a boundary.
+void blurred_edge_pairs(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
+                        int threads, const std::vector<std::vector<int>>& where, std::vector<float>& pairs) {
+  constexpr int s = 4;
+  const int w4 = (w + s - 1) / s, h4 = (h + s - 1) / s;
+  if (w4 < 3 || h4 < 3) return;
+  std::vector<float> R4((size_t)w4 * h4, NAN);
+  std::vector<unsigned char> v4((size_t)w4 * h4, 0), near((size_t)w4 * h4, 0);
+  parallel_for(h4, threads, [&](int by, int) {
+    for (int bx = 0; bx < w4; ++bx) {
+      double sum = 0;
+      int n = 0;
+      for (int y = by * s; y < std::min(h, by * s + s); ++y)
+        for (int x = bx * s; x < std::min(w, bx * s + s); ++x) {
+          const size_t i = (size_t)y * w + x;
+          if (valid[i]) { sum += R[i]; ++n; }
+        }
+      if (n) {
+        R4[(size_t)by * w4 + bx] = (float)(sum / n);
+        v4[(size_t)by * w4 + bx] = 1;
+      }
+    }
+  });
+  for (int y = 0; y < (int)where.size(); ++y)
+    for (int x : where[y])
+      for (int by = std::max(0, y / s - 1); by <= std::min(h4 - 1, y / s + 1); ++by)
+        for (int bx = std::max(0, x / s - 1); bx <= std::min(w4 - 1, x / s + 1); ++bx) near[(size_t)by * w4 + bx] = 1;
+  std::vector<float> coarse;
+  depth_edge_pairs(R4, v4, w4, h4, threads, coarse, near.data());
+  pairs.insert(pairs.end(), coarse.begin(), coarse.end());
 }
 
 long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vector<unsigned char>& valid, int w,
@@ -1124,7 +1172,8 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   EdgeSplit es;
   std::vector<float> gprim;  // the guide's own near parts, when it is another colour set
   std::vector<float> edges;  // the depth edges' radius pairs, for the layer plan and the splits
-  if (snap_edges || edge_layers) depth_edge_pairs(R, valid, P.w, P.h, threads, edges);
+  std::vector<std::vector<int>> edge_x;  // their pixels, per row
+  if (snap_edges || edge_layers) depth_edge_pairs(R, valid, P.w, P.h, threads, edges, nullptr, &edge_x);
   if (snap_edges && !edges.empty()) {
     st.snapped = snap_edge_depths(guide, R, valid, P.w, P.h, threads, es);
     if (in.guide) {
@@ -1174,9 +1223,11 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
     for (size_t i = 0; i < es.on.size(); ++i)
       if (es.on[i]) { Rall.push_back(es.secR[i]); vall.push_back(1); }
   }
-  // a split pixel's two parts, and a deep pixel's two surfaces, are an edge too
+  // a split pixel's two parts, and a deep pixel's two surfaces, are an edge
+  // too, and so is a depth step filtered over a few pixels
   for (size_t i = 0; i < es.on.size(); ++i)
     if (es.on[i]) edges.insert(edges.end(), {R[i], es.secR[i]});
+  if (edge_layers) blurred_edge_pairs(R, valid, P.w, P.h, threads, edge_x, edges);
   LayerPlan plan = plan_layers(Rall.empty() ? R : Rall, Rall.empty() ? valid : vall,
                                std::min(max_layers, BK_MAX_LAYERS), threads, edge_layers ? &edges : nullptr);
   if (!soft_layers) plan.zone.assign(plan.zone.size(), 0.f);  // every boundary hard
