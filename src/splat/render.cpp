@@ -283,12 +283,11 @@ LayerPlan plan_layers(const std::vector<float>& R, const std::vector<unsigned ch
   // intervals stabbed greedily, by their far ends)
   if (edges && iv.size() > 1) {
     const int k = (int)iv.size();
-    std::vector<float> up(k);
-    for (int q = 0; q < k; ++q) up[q] = q + 1 < k ? iv[q + 1].first : INFINITY;
-    auto fine_of = [&](float r) { return (int)(std::upper_bound(up.begin(), up.end() - 1, r) - up.begin()); };
+    LayerPlan fine;  // the rule's layers
+    for (int q = 0; q < k; ++q) fine.upper.push_back(q + 1 < k ? iv[q + 1].first : INFINITY);
     std::vector<unsigned char> need((size_t)k * k, 0);  // need[far * k + near]
     for (size_t e = 0; e + 1 < edges->size(); e += 2) {
-      int a = fine_of((*edges)[e]), b = fine_of((*edges)[e + 1]);
+      int a = fine.layer_of((*edges)[e]), b = fine.layer_of((*edges)[e + 1]);
       if (a > b) std::swap(a, b);
       if (a < b) need[(size_t)b * k + a] = 1;
     }
@@ -452,8 +451,8 @@ float edge_jump(const std::vector<float>& R, const std::vector<unsigned char>& v
 // across a pixel is at most twice its largest step, |R(c + d) - R(c - d)|
 // <= |R(c + d) - R(c)| + |R(c) - R(c - d)|, and its slope term only lowers
 // it: so with g below half kEdgeGap (0.49 of it, out of rounding's reach) a
-// calm pixel (kCalmStep) is no edge, and any_depth_edge and
-// snap_edge_depths skip the four lines' arithmetic for it (the same result;
+// calm pixel (kCalmStep) is no edge, and depth_edges skips the four
+// lines' arithmetic for it (the same result;
 // on the demo composition scaled to
 // 1920 x 1200, 22k edge pixels split, the edge analysis took 1.12e9 ->
 // 0.32e9 instructions, the frame 7.14e9 -> 6.34e9).  Neighbours
@@ -506,19 +505,23 @@ bool calm_row(const std::vector<float>& R, int w, int h, int y, float g, unsigne
   return all != 0;
 }
 
-// The depth edges' radius pairs (render.h, plan_layers): for each pixel at a
-// depth edge (edge_jump above kEdgeGap), the smallest and largest radius of
-// its 3x3 neighbourhood, the two surfaces either side (a ghost between them
-// included), row by row into `pairs`.  None: the frame needs no edge
+// The pixels at a depth edge (edge_jump above kEdgeGap), per row: each with
+// the smallest and largest radius of its 3x3 neighbourhood, the two surfaces
+// either side (a ghost between them included).  The splits
+// (snap_edge_depths) take these pixels, the layer plan their radius pairs
+// (render.h, plan_layers; append_pairs).  None: the frame needs no edge
 // analysis.  (Until 8dea2a1 a frame of valid pixels took a test of its own,
 // no neighbour step above kEdgeGap / 2, the same argument as calm_row's; it
 // could say yes where edge_jump found no edge, and the analysis then ran for
-// nothing.)
-void depth_edge_pairs(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
-                      int threads, std::vector<float>& pairs, const unsigned char* skip = nullptr,
-                      std::vector<std::vector<int>>* where = nullptr) {
-  std::vector<std::vector<float>> row(h);
-  if (where) where->assign(h, {});
+// nothing.)  Pixels where skip is set are left out.
+struct EdgePixel {
+  int x;
+  float lo, hi;
+};
+using EdgeRows = std::vector<std::vector<EdgePixel>>;
+EdgeRows depth_edges(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
+                     int threads, const unsigned char* skip = nullptr) {
+  EdgeRows rows(h);
   std::vector<std::vector<unsigned char>> calm_w(threads, std::vector<unsigned char>(w));
   parallel_for(h, threads, [&](int y, int worker) {
     unsigned char* calm = calm_w[worker].data();
@@ -526,15 +529,23 @@ void depth_edge_pairs(const std::vector<float>& R, const std::vector<unsigned ch
     for (int x = 0; x < w; ++x) {
       const size_t i = (size_t)y * w + x;
       if (valid[i] && !calm[x] && !(skip && skip[i]) && edge_jump(R, valid, w, h, x, y) > kEdgeGap) {
-        float lo, hi;
-        radius_range(R, valid, w, h, x, y, &lo, &hi);
-        row[y].insert(row[y].end(), {lo, hi});
-        if (where) (*where)[y].push_back(x);
+        EdgePixel e{x, 0.f, 0.f};
+        radius_range(R, valid, w, h, x, y, &e.lo, &e.hi);
+        rows[y].push_back(e);
       }
     }
   });
-  pairs.clear();
-  for (const auto& r : row) pairs.insert(pairs.end(), r.begin(), r.end());
+  return rows;
+}
+bool any_edge(const EdgeRows& rows) {
+  for (const auto& r : rows)
+    if (!r.empty()) return true;
+  return false;
+}
+// The edge pixels' radius pairs (lo, hi), appended to pairs.
+void append_pairs(const EdgeRows& rows, std::vector<float>& pairs) {
+  for (const auto& r : rows)
+    for (const EdgePixel& e : r) pairs.insert(pairs.end(), {e.lo, e.hi});
 }
 
 // The layer plan's pairs of depth steps filtered over a few pixels (an
@@ -550,7 +561,7 @@ void depth_edge_pairs(const std::vector<float>& R, const std::vector<unsigned ch
 // where its radius bends by more than kEdgeGap / 6 px per block squared, which
 // only adds a boundary.
 void blurred_edge_pairs(const std::vector<float>& R, const std::vector<unsigned char>& valid, int w, int h,
-                        int threads, const std::vector<std::vector<int>>& where, std::vector<float>& pairs) {
+                        int threads, const EdgeRows& where, std::vector<float>& pairs) {
   constexpr int s = 4;
   const int w4 = (w + s - 1) / s, h4 = (h + s - 1) / s;
   if (w4 < 3 || h4 < 3) return;
@@ -572,32 +583,27 @@ void blurred_edge_pairs(const std::vector<float>& R, const std::vector<unsigned 
     }
   });
   for (int y = 0; y < (int)where.size(); ++y)
-    for (int x : where[y])
+    for (const EdgePixel& e : where[y])
       for (int by = std::max(0, y / s - 1); by <= std::min(h4 - 1, y / s + 1); ++by)
-        for (int bx = std::max(0, x / s - 1); bx <= std::min(w4 - 1, x / s + 1); ++bx) near[(size_t)by * w4 + bx] = 1;
-  std::vector<float> coarse;
-  depth_edge_pairs(R4, v4, w4, h4, threads, coarse, near.data());
-  pairs.insert(pairs.end(), coarse.begin(), coarse.end());
+        for (int bx = std::max(0, e.x / s - 1); bx <= std::min(w4 - 1, e.x / s + 1); ++bx)
+          near[(size_t)by * w4 + bx] = 1;
+  append_pairs(depth_edges(R4, v4, w4, h4, threads, near.data()), pairs);
 }
 
 long snap_edge_depths(const float* rgba, std::vector<float>& R, const std::vector<unsigned char>& valid, int w,
-                      int h, int threads, EdgeSplit& es) {
+                      int h, int threads, const EdgeRows& edges, EdgeSplit& es) {
   std::vector<float> out(R);
   std::vector<long> moved(h, 0);
   es.prim.assign(rgba, rgba + 4 * (size_t)w * h);
   es.sec.resize(4 * (size_t)w * h);
   es.secR.resize((size_t)w * h);
   es.on.assign((size_t)w * h, 0);
-  std::vector<std::vector<unsigned char>> calm_w(threads, std::vector<unsigned char>(w));
-  parallel_for(h, threads, [&](int y, int worker) {
-    unsigned char* calm = calm_w[worker].data();
-    if (calm_row(R, w, h, y, kCalmStep, calm)) return;  // no edge in this row
-    for (int x = 0; x < w; ++x) {
-      size_t i = (size_t)y * w + x;
-      if (!valid[i]) continue;
-      if (calm[x] || edge_jump(R, valid, w, h, x, y) <= kEdgeGap) continue;
-      float lo, hi;
-      radius_range(R, valid, w, h, x, y, &lo, &hi);
+  // the pixels depth_edges found in R (which this reads, and writes to out)
+  parallel_for(h, threads, [&](int y, int) {
+    for (const EdgePixel& e : edges[y]) {
+      const int x = e.x;
+      const size_t i = (size_t)y * w + x;
+      const float lo = e.lo, hi = e.hi;
       float gap = hi - lo;
       // the two surfaces: neighbours within a quarter of the gap of either end
       const float* c = rgba + 4 * i;
@@ -1171,11 +1177,10 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   const float* guide = in.guide ? in.guide : rgba;
   EdgeSplit es;
   std::vector<float> gprim;  // the guide's own near parts, when it is another colour set
-  std::vector<float> edges;  // the depth edges' radius pairs, for the layer plan and the splits
-  std::vector<std::vector<int>> edge_x;  // their pixels, per row
-  if (snap_edges || edge_layers) depth_edge_pairs(R, valid, P.w, P.h, threads, edges, nullptr, &edge_x);
-  if (snap_edges && !edges.empty()) {
-    st.snapped = snap_edge_depths(guide, R, valid, P.w, P.h, threads, es);
+  EdgeRows edge_px;  // the depth edges' pixels, for the splits and the layer plan
+  if (snap_edges || edge_layers) edge_px = depth_edges(R, valid, P.w, P.h, threads);
+  if (snap_edges && any_edge(edge_px)) {
+    st.snapped = snap_edge_depths(guide, R, valid, P.w, P.h, threads, edge_px, es);
     if (in.guide) {
       // the same split, as per-channel fractions of the guide, applied to this colour set
       gprim = es.prim;
@@ -1223,11 +1228,16 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
     for (size_t i = 0; i < es.on.size(); ++i)
       if (es.on[i]) { Rall.push_back(es.secR[i]); vall.push_back(1); }
   }
-  // a split pixel's two parts, and a deep pixel's two surfaces, are an edge
-  // too, and so is a depth step filtered over a few pixels
-  for (size_t i = 0; i < es.on.size(); ++i)
-    if (es.on[i]) edges.insert(edges.end(), {R[i], es.secR[i]});
-  if (edge_layers) blurred_edge_pairs(R, valid, P.w, P.h, threads, edge_x, edges);
+  // the layer plan's pairs: the edge pixels' radius ranges; a split pixel's
+  // two parts, and a deep pixel's two surfaces; a depth step filtered over a
+  // few pixels
+  std::vector<float> edges;
+  if (edge_layers) {
+    append_pairs(edge_px, edges);
+    for (size_t i = 0; i < es.on.size(); ++i)
+      if (es.on[i]) edges.insert(edges.end(), {R[i], es.secR[i]});
+    blurred_edge_pairs(R, valid, P.w, P.h, threads, edge_px, edges);
+  }
   LayerPlan plan = plan_layers(Rall.empty() ? R : Rall, Rall.empty() ? valid : vall,
                                std::min(max_layers, BK_MAX_LAYERS), threads, edge_layers ? &edges : nullptr);
   if (!soft_layers) plan.zone.assign(plan.zone.size(), 0.f);  // every boundary hard
