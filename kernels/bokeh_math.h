@@ -21,7 +21,10 @@
 
 #ifdef __OPENCL_VERSION__
 #define BK_FN inline
-#define BK_FN_INLINE inline
+/* (forced: PoCL's compiler left the stamp functions and bk_span_add as calls
+ * through private arrays; inlined, the stripes take 9% fewer instructions
+ * at 1080p, R = 8 and 64, the same bytes) */
+#define BK_FN_INLINE inline __attribute__((always_inline))
 #define BK_CONST __constant
 #define BK_GLOBAL __global
 #define bk_sqrt sqrt

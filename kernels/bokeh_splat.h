@@ -585,7 +585,7 @@ BK_FN float bk_stamp_w1(BK_GLOBAL const float* S0, BK_GLOBAL const float* S1, BK
 
 /* Adds colour pair c2 times four entries' weights wv at p (two pixels per
  * bk_float8). */
-BK_FN void bk_stamp_acc4(BK_GLOBAL float* p, bk_float8 c2, bk_float4 wv) {
+BK_FN_INLINE void bk_stamp_acc4(BK_GLOBAL float* p, bk_float8 c2, bk_float4 wv) {
   bk_st8(bk_ld8(p) + c2 * bk_pair8(wv, 0, 1), p);
   bk_st8(bk_ld8(p + 8) + c2 * bk_pair8(wv, 2, 3), p + 8);
 }
@@ -597,7 +597,7 @@ BK_FN void bk_stamp_acc4(BK_GLOBAL float* p, bk_float8 c2, bk_float4 wv) {
  * BK_SP_COLS).  Entries left of the frame fold into its first column (a
  * clipped span's start), entries right of its last difference entry are
  * dropped, as bk_span_add clips. */
-BK_FN void bk_stamp_add(BK_GLOBAL const float* S0, BK_GLOBAL const float* S1, BK_GLOBAL const float* S2,
+BK_FN_INLINE void bk_stamp_add(BK_GLOBAL const float* S0, BK_GLOBAL const float* S1, BK_GLOBAL const float* S2,
                         BK_GLOBAL const float* S3, const float* w, int nv, int h, int dy0, int dy1,
                         BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc, const int* cols) {
   const bk_float4 c = bk_f4(cc[0], cc[1], cc[2], cc[3]);
@@ -674,7 +674,7 @@ BK_FN int bk_stamp_qkey(int iqx, int iqy) { return (iqx + 512) * 1024 + (iqy + 5
  * node showed the cells' edges in flat fields as curves of up to 0.5%), and
  * it needs only the vertices of non-zero weight: two without a cat's eye,
  * as the radius blend alone. */
-BK_FN void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, float ey, int dy0, int dy1,
+BK_FN_INLINE void bk_stamp_sprite(BK_CONST const float* L, float R, float s, float ex, float ey, int dy0, int dy1,
                            BK_GLOBAL float* D, int rstride, int width, int cx, const float* cc, int* tag,
                            BK_GLOBAL float* sts, int* pc) {
   /* the node cell about (|R|, q): keys and fractions come from differences
