@@ -293,10 +293,11 @@ BK_FN float bk_band_bottom(int dy, int sr, int nsub, float oy, float hsub) {
 #define BK_COARSE_SUBROWS 1
 /* ... and the ring class (profile rings and outline vertices) of a sprite
  * 2 px smaller: the same tent, 2 level px wide, hides ring and vertex detail
- * that a full-resolution sprite of the coarse sprite's radius shows.  At the
- * default --detail 4 every coarse sprite (4-8 level px) so takes class 0 (3
- * rings and 14 vertices for the benchmark's lens, instead of up to 6 and 28):
- * 0.62x the coarse levels' instructions at 1080p R = 64; at --detail 8
+ * that a full-resolution sprite of the coarse sprite's radius shows.  At
+ * --detail 4 every coarse sprite (4-8 level px) so takes class 0 (3 rings and
+ * 14 vertices for the benchmark's lens, instead of up to 6 and 28): 0.62x the
+ * coarse levels' instructions at 1080p R = 64; so does every one at the
+ * default 3 (3-6 level px, class 0 by its own radius already); at --detail 8
  * (8-16 level px) only 12-14 px change class (docs/renderer.md, "Levels of
  * detail", for the errors). */
 #define BK_COARSE_RING_CLASS_OF(aR) BK_RING_CLASS_OF((aR) - 2.0f)

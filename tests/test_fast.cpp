@@ -143,16 +143,19 @@ TEST(LevelsOfDetail, UniformFrameStaysUniformAtItsBorder) {
 // energy (1e-3) and centroid (0.05 px), and differs from the full-resolution
 // render by the coarse level's softer outline: relative L1 within 0.35 * 2^v / R (measured
 // 0.0059, 0.0099, 0.0049, 0.0046 for R = 24, 40, 60, -30 at --detail 8; at the
-// default 4, where R = 40 and 60 make the patch a highlight, 0.0198 and 0.0245
+// 4, where R = 40 and 60 make the patch a highlight, 0.0198 and 0.0245
 // for R = 24 and -30; 0.0198 and 0.0150 before BK_COARSE_RING_CLASS_OF, when a
-// coarse sprite took its own radius's ring class).
+// coarse sprite took its own radius's ring class; at the default 3, R = 24 and
+// -20 at level 2; there R = -30 is drawn at level 3, where the patch fits the
+// 5 x 5 blocks of 8 px at a highlight's centre and is one, by design).
 TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
   Camera cam = bt::artist_camera();
   cam.max_radius = 80;
   Lens l = preset("vintage");
   struct C { float R; int x, y; float detail; };
   for (C c : {C{24.f, 70, 60, 8.f}, C{40.f, 100, 70, 8.f}, C{60.f, 90, 80, 8.f}, C{-30.f, 120, 60, 8.f},
-              C{24.f, 70, 60, 4.f}, C{-30.f, 120, 60, 4.f}}) {
+              C{24.f, 70, 60, 4.f}, C{-30.f, 120, 60, 4.f}, C{24.f, 70, 60, RenderOptions{}.detail},
+              C{-20.f, 120, 60, RenderOptions{}.detail}}) {
     bt::Frame f(220, 180, (float)cam.focus, 0, 0, 0, 0);
     float z = (float)bt::depth_for_radius(cam, c.R, f.w);
     for (int j = 0; j < 24; ++j)
@@ -185,12 +188,15 @@ TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
 }
 
 // A textured scene (a receding plane from in focus to R = 40, a near block,
-// HDR lights): the fast path (at detail 8 and at the default, 4) against the
+// HDR lights): the fast path (at detail 8, 4 and the default, 3) against the
 // exact per-pixel path, against the full-resolution span path, and the span
-// path against the exact one.  Relative RMS measured: fast vs span 0.0013
-// (detail 8) and 0.0039 (detail 4; 0.0037 with two sub-rows per coarse row),
-// bound 0.01; fast vs exact 0.0050 and 0.0062 against the span path's own
-// 0.0048, bound that + 0.005.
+// path against the exact one.  Relative RMS measured when 3 became the default
+// (2026-12-21): fast vs span 0.0016, 0.0045 and 0.0080 (bounds 0.004,
+// 0.006, 0.01); fast vs exact 0.0049, 0.0065 and 0.0094 against the span
+// path's own 0.0046 (bounds that + 0.002, + 0.003, + 0.006).  The coarser
+// default softens more (its coarse sprites are 3-6 level px, not 4-8); the
+// harness's errors against the ray-traced references do not see it (README,
+// "Speed against accuracy").
 TEST(LevelsOfDetail, TexturedSceneCloseToExactPath) {
   Camera cam = bt::artist_camera(2.0, 100.0);
   cam.max_radius = 60;
@@ -207,15 +213,16 @@ TEST(LevelsOfDetail, TexturedSceneCloseToExactPath) {
     }
     return std::sqrt(s / (a.size() * 0.75)) / (m / (a.size() * 0.75));
   };
-  for (float detail : {8.f, RenderOptions{}.detail}) {
+  struct B { float detail; double ff, fe; };  // the bounds, fast vs span and fast vs exact - span vs exact
+  for (B b : {B{8.f, 0.004, 0.002}, B{4.f, 0.006, 0.003}, B{RenderOptions{}.detail, 0.01, 0.006}}) {
     RenderStats st;
-    auto fast = render_opt(f, cam, l, detail, false, false, &st);
+    auto fast = render_opt(f, cam, l, b.detail, false, false, &st);
     ASSERT_GT(st.lod_particles, 0);
     double fe = rms(fast, exact), se = rms(full, exact), ff = rms(fast, full);
-    std::printf("detail %g: relative RMS: fast vs exact %.4f, span vs exact %.4f, fast vs span %.4f\n", detail, fe,
+    std::printf("detail %g: relative RMS: fast vs exact %.4f, span vs exact %.4f, fast vs span %.4f\n", b.detail, fe,
                 se, ff);
-    EXPECT_LT(ff, 0.01) << "detail " << detail;
-    EXPECT_LT(fe, se + 0.005) << "detail " << detail;
+    EXPECT_LT(ff, b.ff) << "detail " << b.detail;
+    EXPECT_LT(fe, se + b.fe) << "detail " << b.detail;
   }
 }
 

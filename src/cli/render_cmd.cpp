@@ -632,7 +632,7 @@ int cmd_render(int argc, char** argv) {
       {"--soft-layers", "", "", "blend particles near a boundary of continuous depth into both layers (closes the layers' seams on a continuous surface; docs/renderer.md)"},
       {"--hard-layers", "", "", "each particle in exactly one depth layer (the default)"},
       {"--no-edge-snap", "", "", "keep depth-edge pixels (antialiased depth, highlight rims) where the depth puts them"},
-      {"--detail", "", "PX", "draw a sprite at 1/2, 1/4 ... resolution where it keeps a radius of at least PX there (default 4; 0 = all at full resolution)"},
+      {"--detail", "", "PX", "draw a sprite at 1/2, 1/4 ... resolution where it keeps a radius of at least PX there (default 3; 0 = all at full resolution)"},
       {"--no-stamps", "", "", "draw every sprite band by band, not the sprites below 8 px from cached stamps"},
       {"--span-radius", "", "PX", "sprites of at least this radius take the span path (default 0.5: all but points)"},
       {"--half", "", "", "write the defocused colour as half float (default: as stored; data channels keep their type)"},

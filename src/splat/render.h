@@ -75,10 +75,10 @@ struct RenderOptions {
   // 2^v * detail px (v >= 1) is drawn at 1/2^v resolution (merged particles,
   // bilinear read-back), so it keeps a radius of `detail` to 2 * detail
   // level pixels; highlights stay at full resolution.  0 draws every sprite at
-  // full resolution (as does `exact`).  The default, 4, is within 1% of the
+  // full resolution (as does `exact`).  The default, 3, is within 1% of the
   // exact path's error against the ray-traced reference on every case of the
-  // blur sweep (README, "Speed").
-  float detail = 4.f;
+  // blur sweep, as 4 and 8 are (README, "Speed"; 2 is not: up to 3.7% over).
+  float detail = 3.f;
   // Fill the background hidden behind nearer layers (docs/renderer.md).
   bool fill_hidden = true;
   // Give each pixel at a depth edge the depth of the side its colour belongs
