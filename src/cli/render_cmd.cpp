@@ -107,6 +107,11 @@ class FrameRenderer {
   // Renders and writes one frame; returns a one-line description.
   std::string render(const Job& job, Loaded&& L);
 
+  // Starts building the OpenCL runtime the frames will use (unless --cpu).
+  std::future<void> prewarm() const {
+    return opt.path == RenderOptions::Path::Cpu ? std::future<void>() : prewarm_cl_runtime(opt.device);
+  }
+
   RenderStats last_stats;
   int last_w = 0, last_h = 0;
 
@@ -674,13 +679,20 @@ int cmd_render(int argc, char** argv) {
   if (out_path.empty()) throw UsageError("-o OUT.exr is required");
   FrameRenderer fr(args);
   remove_temporaries_on_signal();
-  if (sequence) return run_sequence(args, fr, in_p, argc, argv);
+  // the OpenCL runtime is built while the first input is read and prepared
+  std::future<void> cl_warm;
+  auto warm_cl = [&] { cl_warm = fr.prewarm(); };
+  if (sequence) {
+    warm_cl();
+    return run_sequence(args, fr, in_p, argc, argv);
+  }
 
   if (access(dir_of(out_path).c_str(), W_OK) != 0)
     throw Error(out_path + ": output directory " + dir_of(out_path) + " does not exist or is not writable");
   std::string preview = args.get("--preview");
   if (!preview.empty() && access(dir_of(preview).c_str(), W_OK) != 0)
     throw Error(preview + ": preview directory " + dir_of(preview) + " does not exist or is not writable");
+  warm_cl();
   auto t0 = std::chrono::steady_clock::now();
   Job job;
   job.in = in_path;

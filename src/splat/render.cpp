@@ -2164,6 +2164,13 @@ std::shared_ptr<ClRuntime> shared_cl_runtime(const std::string& device, std::str
   return sp;
 }
 
+std::future<void> prewarm_cl_runtime(const std::string& device) {
+  return std::async(std::launch::async, [device] {
+    std::string why;
+    shared_cl_runtime(device, &why);
+  });
+}
+
 bool cpu_avx2_available() {
 #ifdef BK_HAVE_AVX2_BUILD
   return __builtin_cpu_supports("avx2");

@@ -1,6 +1,7 @@
 // The splat renderer: particles from a render pass, depth layers, and the
 // two paths (OpenCL and plain C++) that evaluate the same shared maths.
 #pragma once
+#include <future>
 #include <memory>
 #include <string>
 #include <vector>
@@ -180,5 +181,13 @@ void retain_frame_memory();
 // reason) when OpenCL is unavailable.  (A process that forks without exec
 // should not hold one: the child has none of the runtime's threads.)
 std::shared_ptr<ClRuntime> shared_cl_runtime(const std::string& device, std::string* why);
+
+// Builds that runtime on another thread, so that it overlaps reading the
+// input and preparing the particles (PoCL's start-up, about 0.37 s on the
+// CI machine, is otherwise the first frame's); the first shared_cl_runtime
+// call waits for it.  The future is ready when the runtime is built or has
+// failed; a failure is not kept, so that call tries again and reports it.
+// Hold the future while the work it overlaps runs: its destructor waits.
+std::future<void> prewarm_cl_runtime(const std::string& device);
 
 }  // namespace bokeh
