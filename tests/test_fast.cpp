@@ -193,7 +193,8 @@ TEST(LevelsOfDetail, BrightPatchKeepsEnergyCentroidAndShape) {
 // path against the exact one.  Relative RMS measured when 3 became the default
 // (2026-12-21): fast vs span 0.0016, 0.0045 and 0.0080 (bounds 0.004,
 // 0.006, 0.01); fast vs exact 0.0049, 0.0065 and 0.0094 against the span
-// path's own 0.0046 (bounds that + 0.002, + 0.003, + 0.006).  The coarser
+// path's own 0.0046 (bounds that + 0.002, + 0.003, + 0.005: the default's
+// bounds are the ones the test had for 4, kept, not widened for 3).  The coarser
 // default softens more (its coarse sprites are 3-6 level px, not 4-8); the
 // harness's errors against the ray-traced references do not see it (README,
 // "Speed against accuracy").
@@ -214,7 +215,7 @@ TEST(LevelsOfDetail, TexturedSceneCloseToExactPath) {
     return std::sqrt(s / (a.size() * 0.75)) / (m / (a.size() * 0.75));
   };
   struct B { float detail; double ff, fe; };  // the bounds, fast vs span and fast vs exact - span vs exact
-  for (B b : {B{8.f, 0.004, 0.002}, B{4.f, 0.006, 0.003}, B{RenderOptions{}.detail, 0.01, 0.006}}) {
+  for (B b : {B{8.f, 0.004, 0.002}, B{4.f, 0.006, 0.003}, B{RenderOptions{}.detail, 0.01, 0.005}}) {
     RenderStats st;
     auto fast = render_opt(f, cam, l, b.detail, false, false, &st);
     ASSERT_GT(st.lod_particles, 0);
