@@ -121,24 +121,53 @@ struct Camera {
   // (inline: it runs per pixel; the frame's pass over the depth takes 9%
   // fewer instructions than through a call)
   double radius_px(double z, int width_px) const;
+  // The same function of z for one width, its constants worked out once:
+  // coc(w)(z) is radius_px(z, w), bit for bit (the same operations in the
+  // same order).  For passes over a frame's depth: through the camera's
+  // fields the divisions by constants were redone per pixel.
+  struct Coc {
+    bool artist = false;
+    double k0 = 0, k1 = 0, S = 0, unit = 0, Sf = 0, width = 0, sensor = 0, max_radius = 0;
+    double operator()(double z) const;
+  };
+  Coc coc(int width_px) const;
   std::string describe() const;
 };
 
-inline double Camera::radius_px(double z, int width_px) const {
-  double R;
-  if (mode == Mode::Artist) {
-    double inv = std::isinf(z) ? 0.0 : 1.0 / z;
-    R = artist_scale * (1.0 / focus - inv);
+inline Camera::Coc Camera::coc(int width_px) const {
+  Coc f;
+  f.artist = mode == Mode::Artist;
+  if (f.artist) {
+    f.k0 = artist_scale;
+    f.k1 = 1.0 / focus;
   } else {
-    double A = focal_mm / fstop;
-    double S = focus * unit_mm;
-    double c = std::isinf(z) ? A * focal_mm / (S - focal_mm)
-                             : A * focal_mm * (z * unit_mm - S) / (z * unit_mm * (S - focal_mm));
-    R = 0.5 * c * width_px / sensor_width_mm;
+    const double A = focal_mm / fstop;
+    f.k0 = A * focal_mm;
+    f.S = focus * unit_mm;
+    f.unit = unit_mm;
+    f.Sf = f.S - focal_mm;
+    f.width = width_px;
+    f.sensor = sensor_width_mm;
+  }
+  f.max_radius = max_radius;
+  return f;
+}
+
+inline double Camera::Coc::operator()(double z) const {
+  double R;
+  if (artist) {
+    double inv = std::isinf(z) ? 0.0 : 1.0 / z;
+    R = k0 * (k1 - inv);
+  } else {
+    const double zu = z * unit;
+    double c = std::isinf(z) ? k0 / Sf : k0 * (zu - S) / (zu * Sf);
+    R = 0.5 * c * width / sensor;
   }
   if (R > max_radius) R = max_radius;
   if (R < -max_radius) R = -max_radius;
   return R;
 }
+
+inline double Camera::radius_px(double z, int width_px) const { return coc(width_px)(z); }
 
 }  // namespace bokeh

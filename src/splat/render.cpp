@@ -87,12 +87,21 @@ struct Level {
   size_t fbase = 0;          // offset of its first layer's row flags
 };
 
+constexpr unsigned char kNoLevel = 255;
+
 struct Particles {
   int w = 0, h = 0, pw = 0, ph = 0, pad = 0, rmax = 0, nlayers = 1, ngrids = 1;
   std::vector<float> L;
   // per particle of every grid (resize leaves them uninitialised: every element is written)
   GridVec<float> col, geo, nrm;
   GridVec<int> lay;  // global layer; after build_levels, the full-resolution slot
+  // per particle of every grid, its level (LevelRule; kNoLevel: no
+  // particle); per particle row, the levels it holds (bit v); per layer, the
+  // levels grid 0 holds (bit v).  prepare writes grid 0's, as it writes the
+  // grid (a pass of its own over the grid read 40 MB for a float per
+  // particle); build_levels the other grids'.
+  GridVec<unsigned char> plev;
+  std::vector<unsigned> rowlev, laylev;
   std::vector<int> rowmax;
   // per particle row (as rowmax), the work its sprites make: the sum of
   // their footprints + 1 (stripe_order)
@@ -1130,16 +1139,26 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   parallel_for(P.h, threads, [&](int y, int) {
     long invalid = 0, clamped = 0;
     double rmax = 0.0;
-    for (int x = 0; x < P.w; ++x) {
-      size_t p = (size_t)y * P.w + x;
-      const float* c = in.rgba + 4 * p;
-      const bool ok = std::isfinite(c[0]) && std::isfinite(c[1]) && std::isfinite(c[2]) && std::isfinite(c[3]);
-      valid[p] = ok;
+    // (the radius function, the rows and the width in locals: the byte
+    // stores below may alias anything)
+    const Camera::Coc coc = cam.coc(in.full_width);
+    const int w = P.w;
+    const float* col = in.rgba + 4 * (size_t)y * w;
+    const float* z = in.z + (size_t)y * w;
+    float* r = &R[(size_t)y * w];
+    unsigned char* vr = &valid[(size_t)y * w];
+    for (int x = 0; x < w; ++x) {
+      // finite: an exponent field that is not all ones (std::isfinite, as bits)
+      uint32_t b[4];
+      std::memcpy(b, col + 4 * x, sizeof b);
+      const uint32_t e = 0x7f800000u;
+      const bool ok = (b[0] & e) != e && (b[1] & e) != e && (b[2] & e) != e && (b[3] & e) != e;
+      vr[x] = ok;
       invalid += !ok;
-      double r = cam.radius_px(in.z[p], in.full_width);
-      clamped += std::fabs(r) >= cam.max_radius;
-      R[p] = (float)r;
-      if (ok) rmax = std::max(rmax, std::fabs(r));
+      const double rad = coc(z[x]);
+      clamped += std::fabs(rad) >= coc.max_radius;
+      r[x] = (float)rad;
+      if (ok) rmax = std::max(rmax, std::fabs(rad));
     }
     row_invalid[y] = invalid;
     row_clamped[y] = clamped;
@@ -1279,31 +1298,52 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   reserve_huge(P.geo, 12 * np);
   reserve_huge(P.nrm, 3 * np);
   reserve_huge(P.lay, 3 * np);
+  reserve_huge(P.plev, 3 * np);
   P.col.resize(4 * np);
   P.geo.resize(4 * np);
   P.nrm.resize(np);
   P.lay.resize(np);
+  P.plev.resize(np);
+  P.rowlev.assign(P.ph, 0);
+  // per worker, the levels of each layer (bits)
+  std::vector<unsigned> laylev_w((size_t)threads * BK_MAX_LAYERS, 0);
   // grid row gy from its particles' squeeze and direction (3 floats per gx,
-  // film_geometry): one pass along the row (padded_row)
-  auto put_row = [&](int gy, const float* gq) {
+  // film_geometry), and its particles' levels: one pass along the row
+  // (padded_row)
+  auto put_row = [&](int gy, const float* gq, int worker) {
     const size_t srow = (size_t)std::clamp(gy - pad, 0, P.h - 1) * P.w, prow = (size_t)gy * P.pw;
     float* col = &P.col[4 * prow];
     float* geo = &P.geo[4 * prow];
     float* nrm = &P.nrm[prow];
     int* lay = &P.lay[prow];
+    unsigned char* pl = &P.plev[prow];
     // (everything in locals: the record copies may alias anything)
     const float* src = rgba + 4 * srow;
     const float* r = &R[srow];
     const unsigned char* ok = &valid[srow];
     const unsigned char* lp = &lpx[srow];
-    padded_row(pad, P.w, [&](int gx, int x) {
+    const LevelRule rule = lr;
+    unsigned levs[BK_MAX_LAYERS] = {0};
+    unsigned bits = 0;
+    padded_row(pad, P.w, [&](int gx, int x) __attribute__((always_inline)) {
       // (whole records: one 16-byte copy each, not four float stores through P)
       std::memcpy(col + 4 * gx, src + 4 * x, 4 * sizeof(float));
       const float g[4] = {r[x], gq[3 * gx], gq[3 * gx + 1], gq[3 * gx + 2]};
       std::memcpy(geo + 4 * gx, g, sizeof g);
-      nrm[gx] = ok[x] ? 1.f : 0.f;
       lay[gx] = lp[x];
+      if (ok[x]) {
+        nrm[gx] = 1.f;
+        const int v = rule.of(r[x]);
+        pl[gx] = (unsigned char)v;
+        levs[lp[x]] |= 1u << v;
+        bits |= 1u << v;
+      } else {
+        nrm[gx] = 0.f;
+        pl[gx] = kNoLevel;
+      }
     });
+    P.rowlev[gy] = bits;
+    for (int l = 0; l < P.nlayers; ++l) laylev_w[(size_t)worker * BK_MAX_LAYERS + l] |= levs[l];
   };
   std::vector<std::vector<float>> rowgeo(threads, std::vector<float>(6 * (size_t)P.pw));
   if (P.L[BK_L_CX] == 0.5f * (float)P.w && P.L[BK_L_CY] == 0.5f * (float)P.h) {
@@ -1329,16 +1369,19 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
         set(gb + 3 * gx, g[0], g[1], my);
         set(gb + 3 * gx2, g[0], gx2 != gx ? mx : g[1], my);
       }
-      put_row(gy, ga);
-      if (gy2 != gy) put_row(gy2, gb);
+      put_row(gy, ga, worker);
+      if (gy2 != gy) put_row(gy2, gb, worker);
     });
   } else {
     parallel_for(P.ph, threads, [&](int gy, int worker) {
       float* ga = rowgeo[worker].data();
       for (int gx = 0; gx < P.pw; ++gx) film_geometry(P, gx, gy, ga + 3 * gx);
-      put_row(gy, ga);
+      put_row(gy, ga, worker);
     });
   }
+  P.laylev.assign(P.nlayers, 0);
+  for (int t = 0; t < threads; ++t)
+    for (int l = 0; l < P.nlayers; ++l) P.laylev[l] |= laylev_w[(size_t)t * BK_MAX_LAYERS + l];
   bool any_split = false;
   for (unsigned char v : es.on) any_split |= v != 0;
   if ((fill_hidden && P.nlayers > 1) || any_split)
@@ -1378,14 +1421,16 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
   // which levels each layer uses (has[l * (kMaxLevel + 1) + v]), highlights apart
   const int NL = kMaxLevel + 1;
   std::vector<std::vector<unsigned char>> has_w(threads, std::vector<unsigned char>((size_t)P.nlayers * NL, 0));
-  // every particle's level, once (kNoLevel: no particle)
-  constexpr unsigned char kNoLevel = 255;
-  std::vector<unsigned char> plev(nall, kNoLevel);
+  // every particle's level, once (grid 0's from prepare)
+  P.plev.resize(nall);
+  GridVec<unsigned char>& plev = P.plev;
   // per grid row, the levels its particles have (bit v): the passes of level
   // v below skip the rows that hold none of its particles
-  std::vector<unsigned> rowlev(nrows_all, 0);
+  P.rowlev.resize(nrows_all, 0);
+  std::vector<unsigned>& rowlev = P.rowlev;
   auto row_has = [&](int g, int gy, int v) { return (rowlev[(size_t)g * P.ph + gy] >> v & 1u) != 0; };
-  parallel_for(nrows_all, threads, [&](int row, int worker) {
+  parallel_for(nrows_all - P.ph, threads, [&](int r, int worker) {
+    const int row = P.ph + r;  // (grid 0's rows: prepare)
     // (the arrays and the level rule in locals, and the layers' levels as
     // bits: a byte store may alias anything, so the compiler reloaded them
     // after each plev store; 2.5x the instructions)
@@ -1397,7 +1442,9 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     unsigned levs[BK_MAX_LAYERS] = {0};
     unsigned bits = 0;
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p)
-      if (nrm[p] != 0.f) {
+      if (nrm[p] == 0.f) {
+        pl[p] = kNoLevel;
+      } else {
         const int v = rule.of(geo[4 * p]);
         pl[p] = (unsigned char)v;
         levs[lay[p]] |= 1u << v;
@@ -1412,6 +1459,9 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
   std::vector<unsigned char> has((size_t)P.nlayers * NL, 0);
   for (auto& h : has_w)
     for (size_t i = 0; i < has.size(); ++i) has[i] |= h[i];
+  for (int l = 0; l < P.nlayers; ++l)
+    for (int v = 0; v < NL; ++v)
+      if (P.laylev[l] >> v & 1u) has[(size_t)l * NL + v] = 1;
   std::vector<unsigned char> has_hi(P.nlayers, 0);
   // block energies (all layers and grids, blocks of 2^v px of the padded
   // grid, the frame's own pixels only: the padding repeats the edge pixels,
@@ -1513,52 +1563,15 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       }
     });
   }
-  // the coarse particles above their block's threshold, all levels in one pass
-  if (ev > 0) {
-    std::vector<std::vector<unsigned char>> hi_rows(threads, std::vector<unsigned char>(P.nlayers, 0));
-    parallel_for(nrows_all, threads, [&](int row, int worker) {
-      if ((rowlev[row] >> 1) == 0) return;  // no coarse particle in this row
-      const int gy = std::min(std::max(row % P.ph, fy0), fy1 - 1);
-      // (per level, the threshold row in a local: the byte stores below may
-      // alias anything, so the compiler reloaded the tables per particle)
-      const double* trow[kMaxLevel + 1] = {nullptr};
-      int tbx0[kMaxLevel + 1] = {0};
-      for (int v = 1; v <= vmax; ++v)
-        if (!thr[v].t.empty()) {
-          trow[v] = thr[v].t.data() + (size_t)((gy >> v) - thr[v].by0) * thr[v].w;
-          tbx0[v] = thr[v].bx0;
-        }
-      const unsigned char* pl = plev.data() + (size_t)row * P.pw;
-      const float* wc = weight_col + (size_t)row * P.pw * 4;
-      for (int gx = 0; gx < P.pw; ++gx) {
-        const int v = pl[gx];
-        if (v == 0 || v == kNoLevel) continue;
-        double e = particle_energy(&wc[4 * gx]);
-        if (!(e > 0.0)) continue;
-        // (both coordinates >= 0: shifts for the divisions by 2^v)
-        if (e > trow[v][(std::min(std::max(gx, fx0), fx1 - 1) >> v) - tbx0[v]]) {
-          const size_t p = (size_t)row * P.pw + gx;
-          keep[p] = 1;
-          hi_rows[worker][P.lay[p]] = 1;
-        }
-      }
-    });
-    for (auto& h : hi_rows)
-      for (int l = 0; l < P.nlayers; ++l) has_hi[l] |= h[l];
-  }
-  // a layer's full-resolution slot: for its level-0 particles and highlights
-  // (every layer when nothing is coarse: the slots are then the layers)
+  // whether any layer has coarse parts (the full-resolution slots, below)
   bool coarse = false;
   for (int l = 0; l < P.nlayers; ++l)
     for (int v = 1; v <= vmax; ++v) coarse |= has[(size_t)l * NL + v] != 0;
   P.lmeta.assign((size_t)BK_LM_SIZE * P.nlayers, 0);
   std::vector<int> slot(P.nlayers, -1), fslot(P.nlayers, -1);
-  P.nslots = 0;
   st.layer_level.assign(P.nlayers, 0);
-  for (int l = 0; l < P.nlayers; ++l) {
-    if (!coarse || has[(size_t)l * NL] || has_hi[l]) fslot[l] = P.nslots++;
-    P.lmeta[BK_LM_SIZE * l + BK_LM_FULL] = fslot[l];
-  }
+  // the layers that hold highlights, per worker (the merge below finds them)
+  std::vector<std::vector<unsigned char>> hi_w(threads, std::vector<unsigned char>(P.nlayers, 0));
   P.levels.clear();
   P.lcol.clear(); P.lgeo.clear(); P.lpos.clear(); P.lnrm.clear(); P.llay.clear();
   P.lrowstart.clear(); P.lrowmax.clear();
@@ -1632,7 +1645,8 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       // (the arrays in locals: the byte and bit stores may alias anything,
       // and P's were reloaded after each)
       const unsigned char* pl = plev.data();
-      const unsigned char* kp = keep.data();
+      unsigned char* kp = keep.data();
+      unsigned char* hi = hi_w[worker].data();
       const float* col = P.col.data();
       const float* geo = P.geo.data();
       const int* lay = P.lay.data();
@@ -1657,11 +1671,25 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       // block's stretch of a row in one layer) adds into a copy in a local,
       // stored when the run ends: the same additions in the same order
       // (through the array, each member's stores and reloads of its sums
-      // took about half the pass's instructions).
+      // took about half the pass's instructions).  A member above its
+      // block's threshold (thr[v]) is a highlight instead: it is kept, and
+      // the second members pass below (keep set) passes it over.  (The test
+      // had a pass of its own over the grids, which read their colours again.)
       {
         size_t ci = SIZE_MAX;
         Acc a = empty;
+        const Thresholds& T = thr[v];
         members([&](size_t p, int x, int y) {
+          const float* wc = weight_col + 4 * p;
+          const double ew = particle_energy(wc);
+          // (the frame's own pixel that it is or repeats; both coordinates
+          // >= 0: shifts for the divisions by 2^v)
+          const int tx = (std::clamp(x, 0, P.w - 1) + P.pad) >> v, ty = (std::clamp(y, 0, P.h - 1) + P.pad) >> v;
+          if (ew > 0.0 && ew > T.t[(size_t)(ty - T.by0) * T.w + (tx - T.bx0)]) {
+            kp[p] = 1;
+            hi[lay[p]] = 1;
+            return;
+          }
           const size_t i = (size_t)(floor_shr(x, v) - bx0) * Lv.nslots + slot[lay[p]];
           if (i != ci) {
             if (ci != SIZE_MAX) acc[ci] = a;
@@ -1670,8 +1698,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
             if (a.n == 0) W.tbits[i >> 6] |= 1ull << (i & 63);
           }
           const float* c = col + 4 * p;
-          const float* wc = weight_col + 4 * p;
-          const double e = particle_energy(wc) + 1e-4 * std::max(0.f, wc[3]) + 1e-30;
+          const double e = ew + 1e-4 * std::max(0.f, wc[3]) + 1e-30;
           for (int k = 0; k < 4; ++k) a.c[k] += c[k];
           a.e += e;
           a.ex += e * (x + 0.5);
@@ -1762,6 +1789,15 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     for (int r = 0; r < nby; ++r) Lv.rmax = std::max(Lv.rmax, P.lrowmax[Lv.mbase + r]);
     st.lod_particles += (long)n;
     P.levels.push_back(std::move(Lv));
+  }
+  // a layer's full-resolution slot: for its level-0 particles and highlights
+  // (every layer when nothing is coarse: the slots are then the layers)
+  for (auto& h : hi_w)
+    for (int l = 0; l < P.nlayers; ++l) has_hi[l] |= h[l];
+  P.nslots = 0;
+  for (int l = 0; l < P.nlayers; ++l) {
+    if (!coarse || has[(size_t)l * NL] || has_hi[l]) fslot[l] = P.nslots++;
+    P.lmeta[BK_LM_SIZE * l + BK_LM_FULL] = fslot[l];
   }
   // the full-resolution grids keep the level-0 layers and the highlights, by
   // slot; in the same pass, the largest footprint per particle row of what
