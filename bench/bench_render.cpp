@@ -357,7 +357,7 @@ int main(int argc, char** argv) {
   std::printf("(splat_ms: coarse levels + full-resolution stripes and composite)\n");
   std::ofstream out(csv);
   out << "frame,lens,path,mode,detail,r_max,width,height,median_ms,min_ms,max_ms,mpix_per_s,peak_mb,layers,prep_ms,"
-         "norm_ms,splat_ms,floor_ms,x_floor,cpu,device\n";
+         "norm_ms,splat_ms,floor_ms,x_floor,cpu,device,layer_plan,max_layers\n";
   for (const std::string& p : split(paths)) {
     const bool ocl = p == "opencl";
     Result fl;
@@ -370,7 +370,7 @@ int main(int argc, char** argv) {
                 "-", "-", "1.0", fl.path);
     out << frame << "," << lens_name << "," << p << ",floor,0,0," << w << "," << h << "," << fl.median_ms << ","
         << fl.min_ms << "," << fl.max_ms << "," << (double)w * h / 1e6 / (fl.median_ms / 1000.0) << "," << fl.peak_mb
-        << ",0,0,0,0," << fl.median_ms << ",1,\"" << cpu << "\",\"" << fl.path << "\"\n";
+        << ",0,0,0,0," << fl.median_ms << ",1,\"" << cpu << "\",\"" << fl.path << "\",,\n";
     for (const std::string& m : split(modes))
       for (const std::string& rs : split(radii)) {
         double rmax = std::stod(rs);
@@ -394,7 +394,8 @@ int main(int argc, char** argv) {
         out << frame << "," << lens_name << "," << p << "," << m << "," << d << "," << rmax << "," << w << "," << h
             << "," << r.median_ms << "," << r.min_ms << "," << r.max_ms << "," << mpix << "," << r.peak_mb << ","
             << r.layers << "," << r.prep_ms << "," << r.norm_ms << "," << r.gather_ms << "," << fl.median_ms << ","
-            << r.median_ms / fl.median_ms << ",\"" << cpu << "\",\"" << r.path << "\"\n";
+            << r.median_ms / fl.median_ms << ",\"" << cpu << "\",\"" << r.path << "\"," << plan << "," << layers
+            << "\n";
       }
   }
   std::printf("wrote %s\n", csv.c_str());

@@ -5,9 +5,10 @@ that ../shared/docs/platform.md measured on this machine for a plain disc.
 
     tools/plot_bench.py OUT.png CONSTANT.csv RAMP.csv [MORE_RAMP.csv ...]
 
-MORE_RAMP.csv: further runs of the ramp frame (another --detail, say; a name
-holding "radiusplan" is labelled --layer-plan radius), drawn thin on its panel
-for comparison.
+MORE_RAMP.csv: further runs of the ramp frame (another --detail or
+--layer-plan), drawn thin on its panel for comparison, labelled from their
+rows' detail and layer_plan columns (CSVs from before the layer_plan column:
+a name holding "radiusplan" is labelled --layer-plan radius).
 """
 import csv
 import sys
@@ -28,6 +29,11 @@ REFERENCE = {
 def load(path):
     with open(path) as f:
         return list(csv.DictReader(f))
+
+
+def plan_of(rows, path):
+    p = [r.get("layer_plan") or "" for r in rows if r["path"] == path and r["mode"] == "fast"]
+    return p[0] if p else ""
 
 
 def detail_of(rows, path, mode):
@@ -53,7 +59,8 @@ def panel(ax, rows, title, reference, extra=()):
             pts = sorted((float(r["r_max"]), float(r["median_ms"])) for r in more
                          if r["path"] == path and r["mode"] == "fast")
             if pts:
-                setting = tag or f"--detail {detail_of(more, path, 'fast')}"
+                plan = plan_of(more, path) or ("radius" if tag else "")
+                setting = f"--layer-plan {plan}" if plan == "radius" else f"--detail {detail_of(more, path, 'fast')}"
                 ax.plot([p[0] for p in pts], [p[1] for p in pts], "-", lw=0.8, alpha=0.6, color=col, marker=mk,
                         label=f"{path} fast {setting}")
     for path, col in (("opencl", "C0"), ("cpu", "C1")):
@@ -79,8 +86,8 @@ def panel(ax, rows, title, reference, extra=()):
 def main():
     out, const_csv, ramp_csv = sys.argv[1:4]
     c, r = load(const_csv), load(ramp_csv)
-    # an extra run's setting: --detail from its rows, or the layer plan from its name
-    extra = [("--layer-plan radius" if "radiusplan" in p else "", load(p)) for p in sys.argv[4:]]
+    # an extra run's setting: from its rows (older CSVs: the layer plan from the name)
+    extra = [("radiusplan" in p, load(p)) for p in sys.argv[4:]]
     cpu = c[0]["cpu"] if c else ""
     fig, axes = plt.subplots(1, 2, figsize=(18, 5))
     panel(axes[0], c, "every pixel blurred by R, round aperture, flat profile", True)
