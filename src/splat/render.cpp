@@ -2162,7 +2162,16 @@ void render_cl(ClRuntime& rt, Particles& P, std::vector<float>& out, RenderStats
   ClBuffer scr;
   run_stripes(rt, ks, nstripes, bk_stripe_scratch(P.nslots, sh, P.w, P.stamps) * 4, 22, scr, 24, 26, prog, done);
   prog.finish();
-  BK_CL(clEnqueueReadBuffer(rt.queue(), bout.get(), CL_TRUE, 0, n * 16, out.data(), 0, nullptr, nullptr));
+  // the frame into out, which is empty (its room reserved): one copy from the
+  // mapped buffer (zero-copy on PoCL), where clearing out first and reading
+  // the buffer into it wrote the frame's 33 MB (1080p) twice, once on one core
+  cl_int e = 0;
+  void* mapped = clEnqueueMapBuffer(rt.queue(), bout.get(), CL_TRUE, CL_MAP_READ, 0, n * 16, 0, nullptr, nullptr, &e);
+  BK_CL(e);
+  const float* px = static_cast<const float*>(mapped);
+  out.assign(px, px + 4 * n);
+  BK_CL(clEnqueueUnmapMemObject(rt.queue(), bout.get(), mapped, 0, nullptr, nullptr));
+  BK_CL(clFinish(rt.queue()));
   st.ms_gather = now_ms() - t1;
 }
 
@@ -2272,9 +2281,8 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
   build_levels(P, lr, thread_count(opt.threads), st, gcol ? gcol : P.col.data());
   double t1 = now_ms();
   st.ms_prepare = t1 - t0;
-  std::vector<float> out;
+  std::vector<float> out;  // (sized by the path that fills it)
   reserve_huge(out, (size_t)in.width * in.height * 4);
-  out.resize((size_t)in.width * in.height * 4, 0.f);
   std::shared_ptr<ClRuntime> rt;
   if (opt.path != RenderOptions::Path::Cpu) {
     std::string why;
@@ -2292,6 +2300,7 @@ std::vector<float> render_frame(const FrameInput& in, const Camera& cam, const L
     int th = thread_count(opt.threads);
     const bool avx2 = opt.cpu_avx2 && cpu_avx2_available();
     st.path = "cpu (" + std::to_string(th) + " threads" + (avx2 ? ", avx2" : "") + ")";
+    out.resize((size_t)in.width * in.height * 4, 0.f);
     render_cpu(P, out, th, avx2, st);
   }
   st.ms_total = now_ms() - t0;
