@@ -577,14 +577,19 @@ void blurred_edge_pairs(const std::vector<float>& R, const std::vector<unsigned 
   std::vector<float> R4((size_t)w4 * h4, NAN);
   std::vector<unsigned char> v4((size_t)w4 * h4, 0), near((size_t)w4 * h4, 0);
   parallel_for(h4, threads, [&](int by, int) {
+    const int y0 = by * s, y1 = std::min(h, by * s + s);
+    const float* r0 = &R[(size_t)y0 * w];
+    const unsigned char* v0 = &valid[(size_t)y0 * w];
     for (int bx = 0; bx < w4; ++bx) {
       double sum = 0;
       int n = 0;
-      for (int y = by * s; y < std::min(h, by * s + s); ++y)
-        for (int x = bx * s; x < std::min(w, bx * s + s); ++x) {
-          const size_t i = (size_t)y * w + x;
-          if (valid[i]) { sum += R[i]; ++n; }
-        }
+      const int x0 = bx * s, x1 = std::min(w, bx * s + s);
+      for (int y = y0; y < y1; ++y) {
+        const float* r = r0 + (size_t)(y - y0) * w;
+        const unsigned char* v = v0 + (size_t)(y - y0) * w;
+        for (int x = x0; x < x1; ++x)
+          if (v[x]) { sum += r[x]; ++n; }
+      }
       if (n) {
         R4[(size_t)by * w4 + bx] = (float)(sum / n);
         v4[(size_t)by * w4 + bx] = 1;
@@ -1148,11 +1153,18 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
     float* r = &R[(size_t)y * w];
     unsigned char* vr = &valid[(size_t)y * w];
     for (int x = 0; x < w; ++x) {
-      // finite: an exponent field that is not all ones (std::isfinite, as bits)
+      // finite: no channel's exponent field all ones (std::isfinite, as
+      // bits; SSE2 where the compiler has it, the four channels at once)
+#ifdef __SSE2__
+      const __m128i ex = _mm_set1_epi32(0x7f800000);
+      const __m128i cb = _mm_loadu_si128(reinterpret_cast<const __m128i*>(col + 4 * x));
+      const bool ok = _mm_movemask_epi8(_mm_cmpeq_epi32(_mm_and_si128(cb, ex), ex)) == 0;
+#else
       uint32_t b[4];
       std::memcpy(b, col + 4 * x, sizeof b);
       const uint32_t e = 0x7f800000u;
       const bool ok = (b[0] & e) != e && (b[1] & e) != e && (b[2] & e) != e && (b[3] & e) != e;
+#endif
       vr[x] = ok;
       invalid += !ok;
       const double rad = coc(z[x]);
