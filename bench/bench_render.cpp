@@ -6,9 +6,12 @@
 //                [--paths opencl,cpu] [--modes fast,bands,span,exact] [--detail 8]
 //                [--reps 3] [--csv bench_render.csv] [--lens vintage|LENS.json]
 //                [--frame ramp|constant|PASS.exr] [--layers 16] [--layer-plan edges|radius]
+//                [--threads N]   (the host's passes; 0, the default: every core.
+//                                 --threads 1 --paths cpu under callgrind gives
+//                                 per-function counts on the benchmark's frames)
 //
 // Modes: fast = the CLI default (levels of detail at --detail PX, stamps for
-// the full-resolution sprites below 8 px), bands = levels of detail with every
+// the full-resolution sprites below 2 x detail px), bands = levels of detail with every
 // sprite drawn band by band (--no-stamps), span = every sprite at full
 // resolution band by band (--detail 0 --no-stamps), exact = every sprite pixel
 // by pixel (--exact).  Each path also runs the memory floor: a
@@ -151,7 +154,7 @@ void set_peak(Result& r) {
 }
 
 Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, int reps, float detail, bool exact,
-                  bool stamps, int layers, bool edge_layers) {
+                  bool stamps, int layers, bool edge_layers, int threads) {
   Result r;
   Camera cam;
   cam.mode = Camera::Mode::Artist;
@@ -170,6 +173,7 @@ Result run_config(const Frame& f, const Lens& lens, double rmax, bool opencl, in
   o.stamps = stamps;
   o.max_layers = layers;
   o.edge_layers = edge_layers;
+  o.threads = threads;
   try {
     std::vector<double> ms;
     RenderStats st;
@@ -289,7 +293,7 @@ bool in_child(F&& fn, Result* r) {
 
 int main(int argc, char** argv) {
   bokeh::retain_frame_memory();  // as the CLI does: repeated frames reuse their buffers
-  int w = 1920, h = 1080, reps = 3, layers = 16;
+  int w = 1920, h = 1080, reps = 3, layers = 16, threads = 0;
   std::string plan = "edges";
   std::string radii = "8,16,32,64", paths = "opencl,cpu", csv = "bench_render.csv", lens_name = "vintage";
   std::string frame = "ramp", modes = "fast,span";
@@ -311,6 +315,7 @@ int main(int argc, char** argv) {
     else if (a == "--frame") frame = next();
     else if (a == "--detail") detail = std::stof(next());
     else if (a == "--layers") layers = std::stoi(next());
+    else if (a == "--threads") threads = std::stoi(next());  // the host's passes (0: every core); for profiling
     else if (a == "--layer-plan") {
       plan = next();
       if (plan != "edges" && plan != "radius") {
@@ -320,7 +325,7 @@ int main(int argc, char** argv) {
     }
     else {
       std::fprintf(stderr, "usage: bench_render [--width W] [--height H] [--radii 8,16] [--paths opencl,cpu] "
-                           "[--modes fast,bands,span,exact] [--detail PX] [--layers N] [--layer-plan edges|radius] [--reps N] [--csv F] [--lens PRESET] "
+                           "[--modes fast,bands,span,exact] [--detail PX] [--layers N] [--layer-plan edges|radius] [--threads N] [--reps N] [--csv F] [--lens PRESET] "
                            "[--frame ramp|constant|PASS.exr]\n");
       return 2;
     }
@@ -379,7 +384,7 @@ int main(int argc, char** argv) {
         bool ok = in_child(
             [&] {
               Frame f = frame_for(rmax);
-              return run_config(f, lens, rmax, ocl, reps, d, m == "exact", m == "fast", layers, plan == "edges");
+              return run_config(f, lens, rmax, ocl, reps, d, m == "exact", m == "fast", layers, plan == "edges", threads);
             },
             &r);
         if (!ok) {

@@ -1691,36 +1691,56 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
         size_t ci = SIZE_MAX;
         Acc a = empty;
         const Thresholds& T = thr[v];
-        members([&](size_t p, int x, int y) {
-          const float* wc = weight_col + 4 * p;
-          const double ew = particle_energy(wc);
-          // (the frame's own pixel that it is or repeats; both coordinates
-          // >= 0: shifts for the divisions by 2^v)
-          const int tx = (std::clamp(x, 0, P.w - 1) + P.pad) >> v, ty = (std::clamp(y, 0, P.h - 1) + P.pad) >> v;
-          if (ew > 0.0 && ew > T.t[(size_t)(ty - T.by0) * T.w + (tx - T.bx0)]) {
-            kp[p] = 1;
-            hi[lay[p]] = 1;
-            return;
+        // (members' loop written out, its per-row and per-level parts taken
+        // out of the per-particle work: the threshold row, the block index by
+        // a shift of a non-negative number, no slot lookup for a level of one
+        // slot; the keep test is left out, as this pass is what sets it)
+        const int ns = Lv.nslots;
+        const int kq = (P.pad + B - 1) >> v, off = (kq << v) - P.pad, base = kq + bx0;
+        const int fxl = P.pad, fxr = P.pad + P.w - 1;
+        for (int g = 0; g < P.ngrids; ++g)
+          for (int y = std::max(by * B, -P.pad); y < std::min(by * B + B, P.h + P.pad); ++y) {
+            if (!row_has(g, y + P.pad, v)) continue;
+            const size_t p0 = (size_t)g * np + (size_t)(y + P.pad) * P.pw;
+            // the thresholds of the frame's own row that this one is or repeats
+            const double* trow = T.t.data() + (size_t)(((std::clamp(y, 0, P.h - 1) + P.pad) >> v) - T.by0) * T.w;
+            const double yc = y + 0.5;
+            for (int gx = 0; gx < P.pw; ++gx) {
+              const size_t p = p0 + gx;
+              if (pl[p] != v) continue;
+              const float* c = col + 4 * p;
+              const float* wc = weight_col + 4 * p;
+              if (c[0] == 0.f && c[1] == 0.f && c[2] == 0.f && c[3] == 0.f && wc[0] == 0.f && wc[1] == 0.f &&
+                  wc[2] == 0.f && wc[3] == 0.f)
+                continue;
+              const double ew = particle_energy(wc);
+              // (the frame's own column that it is or repeats; >= 0: a shift)
+              if (ew > 0.0 && ew > trow[(std::clamp(gx, fxl, fxr) >> v) - T.bx0]) {
+                kp[p] = 1;
+                hi[lay[p]] = 1;
+                continue;
+              }
+              // floor((gx - pad) / B) - bx0
+              const int bxi = ((gx + off) >> v) - base;
+              const size_t i = ns == 1 ? (size_t)bxi : (size_t)bxi * ns + slot[lay[p]];
+              if (i != ci) {
+                if (ci != SIZE_MAX) acc[ci] = a;
+                ci = i;
+                a = acc[i];
+                if (a.n == 0) W.tbits[i >> 6] |= 1ull << (i & 63);
+              }
+              const double e = ew + 1e-4 * std::max(0.f, wc[3]) + 1e-30;
+              for (int k = 0; k < 4; ++k) a.c[k] += c[k];
+              a.e += e;
+              a.ex += e * ((gx - P.pad) + 0.5);
+              a.ey += e * yc;
+              const float R = geo[4 * p];
+              a.eR += e * R;
+              a.rmin = std::min(a.rmin, R);
+              a.rmax = std::max(a.rmax, R);
+              ++a.n;
+            }
           }
-          const size_t i = (size_t)(floor_shr(x, v) - bx0) * Lv.nslots + slot[lay[p]];
-          if (i != ci) {
-            if (ci != SIZE_MAX) acc[ci] = a;
-            ci = i;
-            a = acc[i];
-            if (a.n == 0) W.tbits[i >> 6] |= 1ull << (i & 63);
-          }
-          const float* c = col + 4 * p;
-          const double e = ew + 1e-4 * std::max(0.f, wc[3]) + 1e-30;
-          for (int k = 0; k < 4; ++k) a.c[k] += c[k];
-          a.e += e;
-          a.ex += e * (x + 0.5);
-          a.ey += e * (y + 0.5);
-          const float R = geo[4 * p];
-          a.eR += e * R;
-          a.rmin = std::min(a.rmin, R);
-          a.rmax = std::max(a.rmax, R);
-          ++a.n;
-        });
         if (ci != SIZE_MAX) acc[ci] = a;
       }
       Out& o = rows[r];
