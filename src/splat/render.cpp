@@ -379,6 +379,19 @@ void film_geometry(const Particles& P, int gx, int gy, float* g) {
   if (g[0] == 1.f) { g[1] = 1.f; g[2] = 0.f; }
 }
 
+// Grid 0's coarse particles (level >= 1) may lack their squeeze and
+// direction: prepare leaves them at none (1; 1, 0) where every particle it
+// would have taken them with (the four mirror images) is coarse, for such a
+// particle merges into its block, which takes the squeeze of its centroid.
+// Where one is needed after all (a highlight that stays, a block that
+// splits, a copy on another grid), it is taken here: film_geometry of the
+// particle's position, the same bits.  g4 is its geometry record.
+bool coarse_level(unsigned char v) { return v != 0 && v != kNoLevel; }
+void grid0_geometry(const Particles& P, size_t p, float* g4) {
+  const size_t q = p % ((size_t)P.pw * P.ph);
+  film_geometry(P, (int)(q % P.pw), (int)(q / P.pw), g4 + 1);
+}
+
 // Edge pixels split between two surfaces (snap_edge_depths).
 struct EdgeSplit {
   std::vector<float> prim;          // the pixels' colours, the near part where split
@@ -987,6 +1000,7 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
     float* col = &P.col[4 * prow];
     float* geo = &P.geo[4 * prow];
     const float* geo0 = &P.geo[4 * (prow - np)];
+    const unsigned char* pl0 = &P.plev[prow - np];
     float* nrm = &P.nrm[prow];
     int* lay = &P.lay[prow];
     padded_row(P.pad, w, [&](int gx, int x) {
@@ -1000,8 +1014,10 @@ void add_hidden_background(Particles& P, const float* rgba, const float* guide, 
         return;
       }
       std::memcpy(col + 4 * gx, &hc[4 * s], 4 * sizeof(float));
-      // the squeeze is the position's: grid 0's (film_geometry there)
+      // the squeeze is the position's: grid 0's (film_geometry there; taken
+      // here where grid 0's particle is coarse, grid0_geometry)
       std::memcpy(geo + 4 * gx, geo0 + 4 * gx, 4 * sizeof(float));
+      if (coarse_level(pl0[gx])) film_geometry(P, gx, gy, geo + 4 * gx + 1);
       geo[4 * gx] = hr[s];
       nrm[gx] = 1.f;
       lay[gx] = hl[s];
@@ -1076,6 +1092,7 @@ void add_soft_shares(Particles& P, const float* guide, const LayerPlan& plan, in
         P.col[4 * q + j] = own_front ? back[j] : front[j];
       }
       for (int j = 0; j < 4; ++j) P.geo[4 * q + j] = P.geo[4 * p + j];
+      if (coarse_level(P.plev[p])) film_geometry(P, gx, gy, &P.geo[4 * q + 1]);  // (grid0_geometry)
       float& Rq = P.geo[4 * q];
       if (own_front && b > 0.f) Rq = std::max(Rq, b);    // a far back layer keeps its smallest radius
       if (!own_front && b <= 0.f) Rq = std::min(Rq, b);  // a near front layer keeps its smallest |R|
@@ -1358,6 +1375,17 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
     for (int l = 0; l < P.nlayers; ++l) laylev_w[(size_t)worker * BK_MAX_LAYERS + l] |= levs[l];
   };
   std::vector<std::vector<float>> rowgeo(threads, std::vector<float>(6 * (size_t)P.pw));
+  // per grid column of row gy, whether grid 0's particle there is coarse (its
+  // level >= 1, as put_row finds it): its squeeze is left out
+  // (grid0_geometry), a power fewer per particle where most of the frame merges
+  std::vector<std::vector<unsigned char>> coarse_rows(threads, std::vector<unsigned char>(2 * (size_t)P.pw));
+  const float lim1 = lr.lim[1];
+  auto coarse_row = [&](int gy, unsigned char* c) {
+    const size_t srow = (size_t)std::clamp(gy - pad, 0, P.h - 1) * P.w;
+    const float* r = &R[srow];
+    const unsigned char* ok = &valid[srow];
+    padded_row(pad, P.w, [&](int gx, int x) { c[gx] = (unsigned char)(ok[x] & (std::fabs(r[x]) >= lim1)); });
+  };
   if (P.L[BK_L_CX] == 0.5f * (float)P.w && P.L[BK_L_CY] == 0.5f * (float)P.h) {
     // the optical centre is the frame's: a particle's film offset from it is
     // exactly the negative of its mirror image's across either axis (both
@@ -1370,10 +1398,14 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
       float* ga = rowgeo[worker].data();  // row gy
       float* gb = ga + 3 * (size_t)P.pw;  // row gy2
       auto set = [](float* q, float a, float b, float c) { q[0] = a; q[1] = b; q[2] = c; };
+      const unsigned char* ca = &coarse_rows[worker][0];
+      const unsigned char* cb = &coarse_rows[worker][P.pw];
+      coarse_row(gy, &coarse_rows[worker][0]);
+      coarse_row(gy2, &coarse_rows[worker][P.pw]);
       for (int gx = 0; gx < (P.pw + 1) / 2; ++gx) {
         const int gx2 = P.pw - 1 - gx;
-        float g[3];
-        film_geometry(P, gx, gy, g);
+        float g[3] = {1.f, 1.f, 0.f};  // (none: grid0_geometry)
+        if (!(ca[gx] & ca[gx2] & cb[gx] & cb[gx2])) film_geometry(P, gx, gy, g);
         const bool unsq = g[0] == 1.f;  // without squeeze the direction is fixed (1, 0)
         const float mx = unsq ? 1.f : -g[1], my = unsq ? 0.f : -g[2];
         set(ga + 3 * gx, g[0], g[1], g[2]);
@@ -1387,7 +1419,17 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   } else {
     parallel_for(P.ph, threads, [&](int gy, int worker) {
       float* ga = rowgeo[worker].data();
-      for (int gx = 0; gx < P.pw; ++gx) film_geometry(P, gx, gy, ga + 3 * gx);
+      const unsigned char* ca = &coarse_rows[worker][0];
+      coarse_row(gy, &coarse_rows[worker][0]);
+      for (int gx = 0; gx < P.pw; ++gx) {
+        if (ca[gx]) {  // (none: grid0_geometry)
+          ga[3 * gx] = 1.f;
+          ga[3 * gx + 1] = 1.f;
+          ga[3 * gx + 2] = 0.f;
+        } else {
+          film_geometry(P, gx, gy, ga + 3 * gx);
+        }
+      }
       put_row(gy, ga, worker);
     });
   }
@@ -1514,8 +1556,11 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       for (; ev < v; ++ev) {  // (ceil halving: ebw, ebh end at nbx, nby)
         const int w2 = (ebw + 1) / 2, h2 = (ebh + 1) / 2;
         std::vector<double> E2((size_t)w2 * h2, 0.0);
-        for (int y = 0; y < ebh; ++y)
-          for (int x = 0; x < ebw; ++x) E2[(size_t)(y / 2) * w2 + x / 2] += E[(size_t)y * ebw + x];
+        // (by output row, in parallel: each sum's additions in the same order)
+        parallel_for(h2, threads, [&](int y2, int) {
+          for (int y = 2 * y2; y < std::min(ebh, 2 * y2 + 2); ++y)
+            for (int x = 0; x < ebw; ++x) E2[(size_t)y2 * w2 + x / 2] += E[(size_t)y * ebw + x];
+        });
         E.swap(E2);
         ebw = w2;
         ebh = h2;
@@ -1530,8 +1575,12 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       row[0] = e[0];
       for (int bx = 1; bx < nbx; ++bx) row[bx] = row[bx - 1] + e[bx];
     });
-    for (int by = 1; by <= nby; ++by)
-      for (size_t bx = 1; bx < sw; ++bx) S[by * sw + bx] += S[(by - 1) * sw + bx];
+    // (down the columns, 256 at a time in parallel: the same additions)
+    parallel_for((int)((sw - 1 + 255) / 256), threads, [&](int c, int) {
+      const size_t b0 = 1 + (size_t)c * 256, b1 = std::min(sw, b0 + 256);
+      for (int by = 1; by <= nby; ++by)
+        for (size_t bx = b0; bx < b1; ++bx) S[by * sw + bx] += S[(by - 1) * sw + bx];
+    });
     // a highlight: kHighlight times brighter than the mean of its
     // surroundings, the window of (2 Wb + 1)^2 blocks around it (about its
     // sprite's radius), and than the mean of its near surroundings, the
@@ -1780,7 +1829,11 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       if (any_split)
         members([&](size_t p, int x, int y) {
           size_t i = (size_t)(floor_shr(x, v) - bx0) * Lv.nslots + slot[P.lay[p]];
-          if (split[i]) emit(&P.col[4 * p], &P.geo[4 * p], x + 0.5, y + 0.5, slot[P.lay[p]]);
+          if (!split[i]) return;
+          float g4[4];
+          std::memcpy(g4, &P.geo[4 * p], sizeof g4);
+          if (p < np) grid0_geometry(P, p, g4);  // (a coarse particle of grid 0)
+          emit(&P.col[4 * p], g4, x + 0.5, y + 0.5, slot[P.lay[p]]);
         });
       for (size_t i : W.touched) {
         acc[i] = empty;
@@ -1849,6 +1902,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
       } else {
         P.lay[p] = fslot[l] >= 0 ? fslot[l] : 0;  // (nrm 0 where a layer has no slot)
         k += coarse_p;
+        if (coarse_p && p < np) grid0_geometry(P, p, &P.geo[4 * p]);  // a highlight that stays
         if (P.nrm[p] != 0.f) {
           const int f = bk_footprint(P.geo[4 * p]);
           m = std::max(m, f);
