@@ -227,6 +227,64 @@ TEST(LevelsOfDetail, TexturedSceneCloseToExactPath) {
   }
 }
 
+// A data window off the display window's centre (a crop; the optical centre
+// is the display's) takes the particle geometry without mirror images, and
+// grid 0's coarse particles have their squeeze left out until one is needed
+// (a highlight that stays: render.cpp, grid0_geometry).  Its render matches
+// the whole frame's away from the crop's own edges (there the crop repeats
+// its edge pixels, the whole frame has its real neighbours); the lights keep
+// full resolution, so their sprites need the squeeze of their position.  A
+// strong cat's eye makes the squeeze matter.  Measured (CPU): relative RMS
+// 0.0016 over the crop's interior; with the staying highlights left
+// unsqueezed 0.043, with the optical centre taken at the data window's
+// centre 0.020.
+TEST(LevelsOfDetail, OffCentreDataWindowMatchesTheWholeFrame) {
+  Camera cam = bt::artist_camera(2.0, 30.0);
+  cam.max_radius = 20;
+  Lens l = preset("vintage");
+  l.cat_k = 0.8f;
+  const int W = 192, H = 144, X0 = 16, Y0 = 8, M = 32;
+  bt::Frame f = textured(W, H, cam);
+  RenderOptions o;
+  o.path = RenderOptions::Path::Cpu;
+  RenderStats sw, sc;
+  const auto whole = render_frame(f.input(), cam, l, o, &sw);
+  // the crop: [X0, W) x [Y0, H) as a data window inside the W x H display
+  const int cw = W - X0, ch = H - Y0;
+  std::vector<float> crgba((size_t)cw * ch * 4), cz((size_t)cw * ch);
+  for (int y = 0; y < ch; ++y)
+    for (int x = 0; x < cw; ++x) {
+      const size_t s = (size_t)(y + Y0) * W + x + X0, d = (size_t)y * cw + x;
+      for (int k = 0; k < 4; ++k) crgba[4 * d + k] = f.rgba[4 * s + k];
+      cz[d] = f.z[s];
+    }
+  FrameInput in;
+  in.rgba = crgba.data();
+  in.z = cz.data();
+  in.width = cw;
+  in.height = ch;
+  in.offset_x = X0;
+  in.offset_y = Y0;
+  in.full_width = W;
+  in.full_height = H;
+  const auto crop = render_frame(in, cam, l, o, &sc);
+  ASSERT_GT(sc.lod_particles, 0);
+  ASSERT_GT(sc.lod_highlights, 0) << "the lights should stay at full resolution";
+  double s2 = 0, m = 0;
+  long n = 0;
+  for (int y = M; y < ch; ++y)
+    for (int x = M; x < cw; ++x)
+      for (int k = 0; k < 3; ++k) {
+        const double a = crop[4 * ((size_t)y * cw + x) + k], b = whole[4 * ((size_t)(y + Y0) * W + x + X0) + k];
+        s2 += (a - b) * (a - b);
+        m += b;
+        ++n;
+      }
+  const double rel = std::sqrt(s2 / n) / (m / n);
+  std::printf("off-centre crop against the whole frame: relative RMS %.5f over %ld values\n", rel, n);
+  EXPECT_LT(rel, 0.003);
+}
+
 // Levels follow each sprite's own radius, not its layer's range: one layer
 // (`--layers 1`) holding a receding plane from R = 4 to R = 40 px has a
 // full-resolution part and coarse parts at levels 1 and 2, summed before the
