@@ -251,18 +251,13 @@ TEST(LevelsOfDetail, OffCentreDataWindowMatchesTheWholeFrame) {
   const auto whole = render_frame(f.input(), cam, l, o, &sw);
   // the crop: [X0, W) x [Y0, H) as a data window inside the W x H display
   const int cw = W - X0, ch = H - Y0;
-  std::vector<float> crgba((size_t)cw * ch * 4), cz((size_t)cw * ch);
+  bt::Frame c(cw, ch, 1.0f);
   for (int y = 0; y < ch; ++y)
     for (int x = 0; x < cw; ++x) {
-      const size_t s = (size_t)(y + Y0) * W + x + X0, d = (size_t)y * cw + x;
-      for (int k = 0; k < 4; ++k) crgba[4 * d + k] = f.rgba[4 * s + k];
-      cz[d] = f.z[s];
+      const size_t s = (size_t)(y + Y0) * W + x + X0;
+      c.set(x, y, f.rgba[4 * s], f.rgba[4 * s + 1], f.rgba[4 * s + 2], f.z[s], f.rgba[4 * s + 3]);
     }
-  FrameInput in;
-  in.rgba = crgba.data();
-  in.z = cz.data();
-  in.width = cw;
-  in.height = ch;
+  FrameInput in = c.input();
   in.offset_x = X0;
   in.offset_y = Y0;
   in.full_width = W;

@@ -387,6 +387,7 @@ void film_geometry(const Particles& P, int gx, int gy, float* g) {
 // splits, a copy on another grid), it is taken here: film_geometry of the
 // particle's position, the same bits.  g4 is its geometry record.
 bool coarse_level(unsigned char v) { return v != 0 && v != kNoLevel; }
+constexpr float kNoSqueeze[3] = {1.f, 1.f, 0.f};  // what such a particle holds (film_geometry's layout)
 void grid0_geometry(const Particles& P, size_t p, float* g4) {
   const size_t q = p % ((size_t)P.pw * P.ph);
   film_geometry(P, (int)(q % P.pw), (int)(q / P.pw), g4 + 1);
@@ -1120,6 +1121,8 @@ struct LevelRule {
     // level v from |R| >= 2^v detail (v >= 1), by comparison: this runs per particle
     for (int v = 0; v <= kMaxLevel + 1; ++v) lim[v] = v >= 1 && v <= vmax ? std::ldexp(detail, v) : INFINITY;
   }
+  // whether a particle of radius R is drawn at a coarse level (of(R) >= 1)
+  bool coarse(float R) const { return std::fabs(R) >= lim[1]; }
   int of(float R) const {
     float a = std::fabs(R);
     int v = 0;
@@ -1379,12 +1382,12 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
   // level >= 1, as put_row finds it): its squeeze is left out
   // (grid0_geometry), a power fewer per particle where most of the frame merges
   std::vector<std::vector<unsigned char>> coarse_rows(threads, std::vector<unsigned char>(2 * (size_t)P.pw));
-  const float lim1 = lr.lim[1];
   auto coarse_row = [&](int gy, unsigned char* c) {
     const size_t srow = (size_t)std::clamp(gy - pad, 0, P.h - 1) * P.w;
     const float* r = &R[srow];
     const unsigned char* ok = &valid[srow];
-    padded_row(pad, P.w, [&](int gx, int x) { c[gx] = (unsigned char)(ok[x] & (std::fabs(r[x]) >= lim1)); });
+    const LevelRule rule = lr;  // (a local: the byte stores may alias anything)
+    padded_row(pad, P.w, [&](int gx, int x) { c[gx] = (unsigned char)(ok[x] & rule.coarse(r[x])); });
   };
   if (P.L[BK_L_CX] == 0.5f * (float)P.w && P.L[BK_L_CY] == 0.5f * (float)P.h) {
     // the optical centre is the frame's: a particle's film offset from it is
@@ -1404,8 +1407,11 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
       coarse_row(gy2, &coarse_rows[worker][P.pw]);
       for (int gx = 0; gx < (P.pw + 1) / 2; ++gx) {
         const int gx2 = P.pw - 1 - gx;
-        float g[3] = {1.f, 1.f, 0.f};  // (none: grid0_geometry)
-        if (!(ca[gx] & ca[gx2] & cb[gx] & cb[gx2])) film_geometry(P, gx, gy, g);
+        float g[3];
+        if (ca[gx] & ca[gx2] & cb[gx] & cb[gx2])
+          std::memcpy(g, kNoSqueeze, sizeof g);  // (grid0_geometry)
+        else
+          film_geometry(P, gx, gy, g);
         const bool unsq = g[0] == 1.f;  // without squeeze the direction is fixed (1, 0)
         const float mx = unsq ? 1.f : -g[1], my = unsq ? 0.f : -g[2];
         set(ga + 3 * gx, g[0], g[1], g[2]);
@@ -1422,13 +1428,10 @@ Particles prepare(const FrameInput& in, const Camera& cam, const Lens& lens, con
       const unsigned char* ca = &coarse_rows[worker][0];
       coarse_row(gy, &coarse_rows[worker][0]);
       for (int gx = 0; gx < P.pw; ++gx) {
-        if (ca[gx]) {  // (none: grid0_geometry)
-          ga[3 * gx] = 1.f;
-          ga[3 * gx + 1] = 1.f;
-          ga[3 * gx + 2] = 0.f;
-        } else {
+        if (ca[gx])
+          std::memcpy(ga + 3 * gx, kNoSqueeze, sizeof kNoSqueeze);  // (grid0_geometry)
+        else
           film_geometry(P, gx, gy, ga + 3 * gx);
-        }
       }
       put_row(gy, ga, worker);
     });
@@ -1895,7 +1898,7 @@ void build_levels(Particles& P, const LevelRule& lr, int threads, RenderStats& s
     int m = 0;
     for (size_t p = (size_t)row * P.pw; p < (size_t)(row + 1) * P.pw; ++p) {
       int l = P.lay[p];
-      bool coarse_p = plev[p] != 0 && plev[p] != kNoLevel;
+      const bool coarse_p = coarse_level(plev[p]);
       if (coarse_p && !keep[p]) {
         P.nrm[p] = 0.f;
         P.lay[p] = 0;
